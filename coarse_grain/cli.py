@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from .kernel_spec import KERNELS
+from coarse_grain.kernel_spec import KERNELS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .pipeline import run_cg
+    from coarse_grain.pipeline import run_cg
 
     out = run_cg(args.particles, args.out, kernel=args.kernel, width_d=args.width_d, nx=args.nx, nz=args.nz,
                  phase_bins=args.phase_bins, transient_cycles=args.transient_cycles, force=args.force,

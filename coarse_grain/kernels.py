@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .kernel_spec import KERNEL_STD, KERNELS, PARITY_X, PARITY_Z, cutoff, kind_code  # noqa: F401
+from coarse_grain.kernel_spec import KERNEL_STD, KERNELS, PARITY_X, PARITY_Z, cutoff, kind_code  # noqa: F401
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)

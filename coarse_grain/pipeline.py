@@ -25,11 +25,11 @@ from granconv.errors import InputError
 from granconv.fields import Grid, stream_function, vorticity, write_grid, write_var, write_xdmf
 from granconv.units import Units
 
-from .contacts import NAMES as CONTACT_NAMES, ContactReader, contact_amounts
-from .kernel_spec import KERNEL_STD, KERNELS, cutoff
-from .particles import ParticleStore
-from .schedule import make_schedule
-from .stats import Moments
+from coarse_grain.contacts import NAMES as CONTACT_NAMES, ContactReader, contact_amounts
+from coarse_grain.kernel_spec import KERNEL_STD, KERNELS, cutoff
+from coarse_grain.particles import ParticleStore
+from coarse_grain.schedule import make_schedule
+from coarse_grain.stats import Moments
 
 DEPOSIT = ("m", "jx", "jz", "kxx", "kxz", "kzz")
 # per-frame quantities (index 0 must be rho for the ratio statistics)
@@ -184,7 +184,7 @@ def run_cg(particles: str | Path, out: str | Path, *, kernel=None, width_d=None,
 
 
 def _stream(store, grid, o, w, sched, contacts, progress):
-    from .kernels import Depositor  # numba: imported only when there is work to do
+    from coarse_grain.kernels import Depositor  # numba: imported only when there is work to do
 
     dep = Depositor(grid, o.kernel, w, DEPOSIT)
     cdep = Depositor(grid, o.kernel, w, CONTACT_NAMES) if contacts else None

@@ -19,11 +19,11 @@ from granconv.case import case_config, with_overrides as apply_overrides
 from granconv.errors import InputError
 from granconv.fields import Grid, stream_function, velocity, vorticity, write_grid, write_var
 
-from .initial import initial_state
-from .integrators import make_integrator
-from .models import get_model
-from .run import integrate
-from .scheme import Scheme
+from continuum.fv.initial import initial_state
+from continuum.fv.integrators import make_integrator
+from continuum.models import get_model
+from continuum.fv.timeloop import integrate
+from continuum.fv.scheme import Scheme
 
 SOLVER_VERSION = "fv-muscl-mc-rusanov-ssprk3/1"
 UNIFORM_TOL = 1e-10  # relative horizontal non-uniformity below which a run "stayed horizontally uniform"

@@ -55,7 +55,7 @@ def fitted_overrides(path: str, model: str) -> dict:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .models import REGISTRY
+    from continuum.models import REGISTRY
     p.add_argument("model", choices=sorted(REGISTRY), help="continuum model")
     p.add_argument("case", help="case TOML file")
     p.add_argument("--out", required=True, help="case directory; writes solution_<model>.h5 there")
@@ -72,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .api import solution_hash, solve_case
+    from continuum.api import solution_hash, solve_case
 
     case = load_case(args.case)
     fitted = {}

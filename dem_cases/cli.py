@@ -18,11 +18,11 @@ from granconv.artifacts import (atomic_h5, atomic_path, canonical_json, config_h
 from granconv.case import case_config, load_case, units_of
 from granconv.errors import InputError
 
-from . import generate as gen
-from .ingest import ingest
-from .params import plan
-from .dumpread import truncate_from_step
-from .runner import _THERMO, find_liggghts, run_liggghts
+from dem_cases import generate as gen
+from dem_cases.ingest import ingest
+from dem_cases.params import plan
+from dem_cases.dumpread import truncate_from_step
+from dem_cases.runner import _THERMO, find_liggghts, run_liggghts
 
 DEM_STAGE_VERSION = 1  # bump when the ingest or the run protocol changes the output
 STATE = "run.json"

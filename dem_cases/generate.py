@@ -13,7 +13,7 @@ from string import Template
 
 from granconv.units import G_STANDARD
 
-from .params import RunPlan
+from dem_cases.params import RunPlan
 
 # files inside CASE_DIR/dem/
 INPUT = "in.vibrated_bed"

@@ -16,8 +16,8 @@ import numpy as np
 from granconv.errors import InputError
 from granconv.units import Units
 
-from .dumpread import iter_dump, read_local
-from .params import RunPlan
+from dem_cases.dumpread import iter_dump, read_local
+from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
 

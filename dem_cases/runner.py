@@ -23,7 +23,7 @@ from pathlib import Path
 
 from granconv.errors import InputError, SolverBlowUp
 
-from .params import RunPlan
+from dem_cases.params import RunPlan
 
 INSTALL_HINT = "install it with `sudo apt-get install liggghts` (Debian/Ubuntu package; or run `make setup`)"
 

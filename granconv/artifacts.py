@@ -19,7 +19,7 @@ from typing import Iterator
 
 import h5py
 
-from .errors import InputError
+from granconv.errors import InputError
 
 
 def canonical_json(obj) -> str:
@@ -120,7 +120,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 def atomic_h5(path: str | os.PathLike, *, input_hash: str, case: dict | None = None,
               stage: str = "", extra_attrs: dict | None = None) -> Iterator[h5py.File]:
     """Open a new HDF5 file for writing atomically, pre-filled with the provenance attributes."""
-    from . import code_version
+    from granconv import code_version
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import json
 
-from .case import case_config, load_case
-from .artifacts import config_hash
+from granconv.case import case_config, load_case
+from granconv.artifacts import config_hash
 
 
 def add_arguments(p):

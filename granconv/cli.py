@@ -12,8 +12,8 @@ import importlib
 import os
 import sys
 
-from . import __version__
-from .errors import InputError, SolverBlowUp
+from granconv import __version__
+from granconv.errors import InputError, SolverBlowUp
 
 # name → (module, one-line help); the data walks down this list
 STAGES = [
@@ -21,11 +21,11 @@ STAGES = [
     ("dem", "dem_cases.cli", "run a LIGGGHTS vibrated bed from a case file; particles → H5MD particles.h5"),
     ("cg", "coarse_grain.cli", "coarse-grain particles.h5 → fields.h5 (rho, v, T_g, stress; mean, phase, drift)"),
     ("solve", "continuum.cli", "solve continuum model A or B for a case → solution.h5"),
-    ("stability", "continuum.stability_cli", "Floquet stability of model A's bouncing state: sigma_eff(q), Gamma_c, q_m"),
-    ("fit", "compare.fit_cli", "fit T, R (model A) or tau (model B) to coarse-grained fields"),
-    ("compare", "compare.compare_cli", "compare DEM fields with model A and B solutions in a run directory"),
-    ("report", "compare.report_cli", "write the HTML report for one or more run directories"),
-    ("sweep", "compare.sweep_cli", "run a batch sweep of cases on Dask, resumable"),
+    ("stability", "continuum.floquet.cli", "Floquet stability of model A's bouncing state: sigma_eff(q), Gamma_c, q_m"),
+    ("fit", "compare.fit.cli", "fit T, R (model A) or tau (model B) to coarse-grained fields"),
+    ("compare", "compare.comparison.cli", "compare DEM fields with model A and B solutions in a run directory"),
+    ("report", "compare.report.cli", "write the HTML report for one or more run directories"),
+    ("sweep", "compare.sweep.cli", "run a batch sweep of cases on Dask, resumable"),
 ]
 
 

@@ -24,8 +24,8 @@ import h5py
 import numpy as np
 import scipy.fft
 
-from .artifacts import open_artifact
-from .errors import InputError
+from granconv.artifacts import open_artifact
+from granconv.errors import InputError
 
 GROUPS = ("cycle_mean", "phase", "drift", "snapshots")
 REQUIRED = {"cycle_mean": ("rho", "jx", "jz")}

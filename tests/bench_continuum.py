@@ -18,11 +18,11 @@ from granconv.errors import SolverBlowUp
 from granconv.fields import Grid
 
 from continuum.api import solve_case
-from continuum.initial import initial_state
-from continuum.integrators import make_integrator
+from continuum.fv.initial import initial_state
+from continuum.fv.integrators import make_integrator
 from continuum.models import get_model
-from continuum.run import integrate
-from continuum.scheme import Scheme
+from continuum.fv.timeloop import integrate
+from continuum.fv.scheme import Scheme
 
 from .conftest import EXAMPLES
 

@@ -43,7 +43,7 @@ def _step_costs(case, reps=300):
     import numpy as np
 
     from continuum.api import apply_overrides, build
-    from continuum.initial import initial_state
+    from continuum.fv.initial import initial_state
     out = {}
     U0 = None
     for key, model, tau in [("A", "A", None)] + [(f"B tau={t:g}", "B", t) for t in TAUS]:

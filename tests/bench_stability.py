@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from continuum.bouncing import ModelA, base_state
-from continuum.stability import scan_gamma, find_gamma_c, floquet
-from continuum.stability_kernels import period_map, lin_period_numpy, unpack, nvec
+from continuum.floquet.base_state import ModelA, base_state
+from continuum.floquet.monodromy import scan_gamma, find_gamma_c, floquet
+from continuum.floquet.tangent import period_map, lin_period_numpy, unpack, nvec
 
 ROOT = Path(__file__).resolve().parent.parent
 REF = ModelA(T=10.0, R=10.0, H=10.0)

@@ -483,7 +483,7 @@ def test_solve_model_b_beta(sb):
     sb.check(["solve", "B", sb.file("beta.toml", text), "--out", sb.run], "model_b.beta", allowed=sb.run)
 
 
-@needs("stability", "continuum.stability_cli")
+@needs("stability", "continuum.floquet.cli")
 def test_stability_negative_T(sb):
     text = DEFAULT.read_text().replace("T = 10.0", "T = -10.0")
     sb.check(["stability", "A", sb.file("negT.toml", text), "--out", sb.run], "continuum.T", allowed=sb.run)
@@ -491,7 +491,7 @@ def test_stability_negative_T(sb):
 
 # ---------------------------------------------------------------- fit
 
-@needs("fit", "compare.fit_cli")
+@needs("fit", "compare.fit.cli")
 def test_fit_fields_from_another_case(sb):
     f = sb.inp / "fields.h5"
     _fields(f, _other_case())
@@ -499,13 +499,13 @@ def test_fit_fields_from_another_case(sb):
     assert not (sb.run / "fit_A.json").exists()
 
 
-@needs("fit", "compare.fit_cli")
+@needs("fit", "compare.fit.cli")
 def test_fit_corrupt_fields(sb):
     f = sb.file("fields.h5", os.urandom(2048))
     sb.check(["fit", "A", f, "--case", DEFAULT, "--out", sb.run / "fit_A.json"], "fields.h5", allowed=sb.run)
 
 
-@needs("fit", "compare.fit_cli")
+@needs("fit", "compare.fit.cli")
 def test_fit_unknown_model(sb):
     f = sb.inp / "fields.h5"
     _fields(f, load_case(DEFAULT))
@@ -526,25 +526,25 @@ def _run_dir(sb, case_for_solutions: dict | None = None, skip: str = "") -> Path
     return d
 
 
-@needs("compare", "compare.compare_cli")
+@needs("compare", "compare.comparison.cli")
 def test_compare_missing_stage(sb):
     d = _run_dir(sb, skip="solution_B.h5")
     sb.check(["compare", d], "solution_B.h5", allowed=sb.run)
 
 
-@needs("compare", "compare.compare_cli")
+@needs("compare", "compare.comparison.cli")
 def test_compare_solution_from_another_case(sb):
     d = _run_dir(sb, case_for_solutions=_other_case())
     sb.check(["compare", d], "solution_", allowed=sb.run)
     assert not (d / "compare.json").exists()
 
 
-@needs("report", "compare.report_cli")
+@needs("report", "compare.report.cli")
 def test_report_run_dir_missing(sb):
     sb.check(["report", sb.run / "nowhere", "--out", sb.run / "report"], "nowhere", allowed=sb.run)
 
 
-@needs("report", "compare.report_cli")
+@needs("report", "compare.report.cli")
 def test_report_without_compare(sb):
     d = _run_dir(sb)
     sb.check(["report", d, "--out", sb.run / "report"], "compare.json", allowed=sb.run)

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from compare.compare_cli import compare_run
-from compare.compare_fields import field_errors
+from compare.comparison.cli import compare_run
+from compare.comparison.field_errors import field_errors
 from granconv.fields import Grid, read_fields
 
 from .conftest import assert_one_line_error, run_cli

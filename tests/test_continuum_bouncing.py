@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from continuum.convergence import restrict, run
+from continuum.verification.bouncing_convergence import restrict, run
 
 from .conftest import EXAMPLES
 
@@ -34,12 +34,12 @@ def test_column_agrees_with_independent_base_state():
     """Cross-check two independent discretisations of the periodic bouncing state.
 
     The 2D solver's 1D column (MUSCL/Rusanov FV, IMEX, run 12 periods from rest) against
-    continuum.bouncing.base_state (staggered centred scheme, RK4, Newton-polished periodic
+    continuum.floquet.base_state.base_state (staggered centred scheme, RK4, Newton-polished periodic
     orbit). Measured: relative L1 difference 12 % at nz = 300, 0.8 % at nz = 1024.
     """
     from granconv.case import load_case
     from continuum.api import solve_case
-    from continuum.bouncing import ModelA, base_state
+    from continuum.floquet.base_state import ModelA, base_state
 
     case = load_case(REF)
     nz = 512

@@ -1,7 +1,7 @@
 """Manufactured solutions for the full 2D model-A equations: observed order ≥ 1.9, both integrators."""
 import pytest
 
-from continuum.mms import observed_orders, run_mms
+from continuum.verification.mms import observed_orders, run_mms
 
 
 @pytest.mark.parametrize("integrator,chi", [("explicit", 0.5), ("imex", 0.5), ("imex", 0.0)])

@@ -9,10 +9,10 @@ from granconv.errors import SolverBlowUp
 from granconv.fields import Grid
 
 from continuum.api import build, solve_case
-from continuum.initial import initial_state
-from continuum.run import integrate
-from continuum.scheme import Scheme
-from continuum.viscous import SparseViscous, SpectralViscous, operator_matrix
+from continuum.fv.initial import initial_state
+from continuum.fv.timeloop import integrate
+from continuum.fv.scheme import Scheme
+from continuum.fv.viscous import SparseViscous, SpectralViscous, operator_matrix
 
 from .conftest import EXAMPLES
 
@@ -149,7 +149,7 @@ def test_numba_equals_numpy_on_the_paper_case(case, periodic):
 
 
 def test_perturbation_is_periodic_in_a_periodic_box():
-    from continuum.initial import perturbation
+    from continuum.fv.initial import perturbation
     g = Grid(15.0, 10.0, 30, 8)
     d = perturbation(g, 0.01, periodic=True)
     assert np.max(np.abs(d)) == pytest.approx(0.01)
@@ -185,7 +185,7 @@ class _RelaxModel:
 @pytest.mark.parametrize("integrator", ["explicit", "imex"])
 @pytest.mark.parametrize("tau", [1.0, 1e-6])
 def test_stiff_relaxation_hook_exact_and_step_independent_of_tau(integrator, tau):
-    from continuum.integrators import make_integrator
+    from continuum.fv.integrators import make_integrator
     m = _RelaxModel(tau, 0.2)
     grid = Grid(4.0, 2.0, 4, 8)
     sch = Scheme(m, grid, periodic=True)
@@ -203,7 +203,7 @@ def test_thin_gas_above_a_dense_bed_is_positive_or_rejected(tmp_path):
     """A cold bed in a tall box: the rest profile stays positive, and a grid that cannot resolve
     its scale height is refused with one line (no ZeroDivisionError, no silent vacuum)."""
     from tests.conftest import EXAMPLES, assert_one_line_error, run_cli
-    from continuum.initial import hydrostatic_profile
+    from continuum.fv.initial import hydrostatic_profile
     from continuum.models import get_model
     from granconv.case import load_case
 

@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from compare.fit_equation import fit_equation
+from compare.fit.equation import fit_equation
 from granconv.fields import Grid, read_fields
 
 from .conftest import assert_one_line_error, run_cli
@@ -96,7 +96,7 @@ def twin_a(tmp_path_factory):
 
 
 def test_twin_model_a_real_solver(twin_a):
-    from compare.fit_forward import default_forward, fit_forward
+    from compare.fit.forward import default_forward, fit_forward
     d, case = twin_a
     fs = read_fields(d / "fields.h5")
     prior = twin_case(continuum={"T": 7.0, "R": 1.6})  # start away from the truth
@@ -113,7 +113,7 @@ def test_twin_model_a_real_solver(twin_a):
 def test_twin_model_b_real_solver(tmp_path, slow):
     """Model B twin: equation-based by default; the forward fit (≈ 40 solves) under `make validate`."""
     from continuum.api import solve_case
-    from compare.fit_forward import default_forward, fit_forward
+    from compare.fit.forward import default_forward, fit_forward
     case = twin_case()
     solve_case(case, "B").write(tmp_path / "f.h5", "twin-B", case)
     fs = read_fields(tmp_path / "f.h5")
@@ -189,8 +189,8 @@ def test_fit_cli_bad_input(twin_a, tmp_path):
 ])
 def test_twin_20x20(tmp_path, model, truth, noise):
     """Bigger twins (20 × 20 cells), noise-free and with 2 % DEM-like noise (σ recorded as *_stderr)."""
-    from compare.fit_bench import bench_case, twin_file
-    from compare.fit_forward import default_forward, fit_forward
+    from compare.fit.twin import bench_case, twin_file
+    from compare.fit.forward import default_forward, fit_forward
     case = bench_case(model, 20, truth)
     fs = twin_file(tmp_path / "f.h5", case, model, noise)
     start = {k: v * (0.7 if i % 2 == 0 else 1.5) for i, (k, v) in enumerate(truth.items())}

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from compare.fit_bench import main
+from compare.fit.twin import main
 
 
 @pytest.mark.bench

@@ -10,14 +10,14 @@ from granconv.case import load_case
 from granconv.fields import Grid, read_fields
 
 from continuum.api import apply_overrides, solve_case
-from continuum.initial import initial_state
-from continuum.integrators import make_integrator
+from continuum.fv.initial import initial_state
+from continuum.fv.integrators import make_integrator
 from continuum.models import get_model
 from continuum.models.base import ModelBase, eos_isothermal
 from continuum.models.model_b import relax_factors
-from continuum.run import integrate
-from continuum.scheme import Scheme
-from continuum.studies import model_b_mms as mms
+from continuum.fv.timeloop import integrate
+from continuum.fv.scheme import Scheme
+from continuum.verification import mms_b as mms
 
 REF = EXAMPLES / "paper_reference.toml"
 

@@ -8,7 +8,7 @@ from granconv.case import load_case
 
 from continuum.api import apply_overrides
 from continuum.models import get_model
-from continuum.studies import model_b_mms as mms
+from continuum.verification import mms_b as mms
 
 from .conftest import EXAMPLES
 
@@ -43,7 +43,7 @@ def test_mms_stiff_relaxation():
 
 def test_aspect_study_cheap(tmp_path):
     """The aspect-ratio study end to end on coarse grids and few cycles: runs, measures, draws."""
-    from continuum.studies.aspect_study import main
+    from studies.aspect_ratio.aspect_study import main
     out = tmp_path / "aspect"
     assert main(["--quick", "--out", str(out), "--figures", str(tmp_path / "fig")]) == 0
     res = json.loads((out / "results.json").read_text())

@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from compare.compare_cli import compare_run
+from compare.comparison.cli import compare_run
 from granconv.case import case_config, validate
 
 from .conftest import assert_one_line_error, run_cli

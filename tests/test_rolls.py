@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from compare.rolls import bed_height_from_density, find_rolls
+from compare.comparison.rolls import bed_height_from_density, find_rolls
 from granconv.fields import Grid, read_fields
 
 from .test_compare_synth import roll_pair, write_fields
@@ -84,7 +84,7 @@ def test_rolls_near_surface_of_a_bed(tmp_path):
 def test_kernel_correlated_noise_widens_psi_errors(tmp_path):
     """With kernel-correlated noise (fields attr kernel_std), σψ grows: correlated errors add up in ψ."""
     import h5py
-    from compare.rolls import correlated_noise
+    from compare.comparison.rolls import correlated_noise
     grid = Grid(10.0, 8.0, 40, 32)
     rng = np.random.default_rng(0)
     n = np.array([correlated_noise((grid.nz, grid.nx), grid, 0.5, rng) for _ in range(200)])

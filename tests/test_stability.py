@@ -7,9 +7,9 @@ import h5py
 import numpy as np
 import pytest
 
-from continuum.bouncing import ModelA, base_state, advance, hydrostatic, Grid1D, min_cells
-from continuum.stability import floquet, direct_growth, monodromy_dense, scan_q, sigma_of
-from continuum.stability_kernels import tangent_period_q0, period_map, nvec
+from continuum.floquet.base_state import ModelA, base_state, advance, hydrostatic, Grid1D, min_cells
+from continuum.floquet.monodromy import floquet, direct_growth, monodromy_dense, scan_q, sigma_of
+from continuum.floquet.tangent import tangent_period_q0, period_map, nvec
 from granconv.errors import InputError
 from tests.conftest import run_cli, assert_one_line_error
 
@@ -139,7 +139,7 @@ def test_cli_writes_stability_file_and_skips_when_up_to_date(tmp_path):
 
 
 def test_numba_kernel_matches_numpy_reference():
-    from continuum.stability_kernels import lin_rhs, lin_rhs_numpy
+    from continuum.floquet.tangent import lin_rhs, lin_rhs_numpy
     n, m = 17, 3
     rng = np.random.default_rng(5)
     y0 = np.concatenate([0.3 + 0.2 * rng.random(n), rng.standard_normal(n + 1)])

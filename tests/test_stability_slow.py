@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from continuum.bouncing import ModelA, base_state
-from continuum.stability import scan_q
+from continuum.floquet.base_state import ModelA, base_state
+from continuum.floquet.monodromy import scan_q
 
 REF = ModelA(T=10.0, R=10.0, gamma=1.2, H=10.0)
 

@@ -382,8 +382,8 @@ def test_existing_scheduler_by_address(tmp_path, standin, monkeypatch):
 
 def test_disk_warning_and_keep_dumps_pass_through(tmp_path, standin):
     """A sweep whose DEM output cannot fit warns before it starts; --keep-dumps reaches `granconv dem`."""
-    from compare.sweep_engine import estimate_dem_bytes
-    from compare.sweep_file import load_sweep
+    from compare.sweep.engine import estimate_dem_bytes
+    from compare.sweep.file import load_sweep
 
     sweep = write_sweep(tmp_path / "in", stages='["dem"]')
     sweep.write_text(sweep.read_text().replace('"run.cycles" = 20', '"run.cycles" = 200000')

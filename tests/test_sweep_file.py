@@ -7,7 +7,7 @@ import pytest
 
 from granconv.case import NAME_RE, case_config, validate
 from granconv.errors import InputError
-from compare.sweep_file import case_toml, load_sweep
+from compare.sweep.file import case_toml, load_sweep
 
 from .conftest import ROOT, run_cli
 

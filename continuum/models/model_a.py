@@ -13,7 +13,7 @@ import numpy as np
 
 from granconv.errors import InputError
 
-from .base import ModelBase, eos_isothermal
+from continuum.models.base import ModelBase, eos_isothermal
 
 
 class Model(ModelBase):

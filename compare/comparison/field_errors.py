@@ -1,0 +1,110 @@
+"""Field errors of a model solution against DEM fields, in units of the DEM error bars.
+
+Compared quantities: ρ and v = j/ρ (cells with ρ ≥ floor in both), cycle-averaged and
+per phase bin. Each difference is divided by the DEM standard error of that cell
+(σ_v = √(σ_j² + v²σ_ρ²)/ρ); per phase, the phase group's own *_stderr when the
+fields carry it, else the cycle-mean error × √n_phase (a bin holds 1/n_phase of the
+samples). Reported per quantity: z_rms = rms of those z-scores, frac_within_2sigma, and
+rel_rms = ‖model − DEM‖/‖DEM‖ (the only measure when the DEM has no error bars).
+The solution is moved onto the DEM grid and phases first if they differ.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from granconv.fields import FieldSet, velocity
+
+from compare.comparison.regrid import check_same_box, fourier_phase_interp, regrid, same_grid
+
+
+def _stats(m, d, s):
+    ok = np.isfinite(m) & np.isfinite(d)
+    if not ok.any():
+        return {"z_rms": None, "frac_within_2sigma": None, "rel_rms": None, "n": 0}
+    diff = m[ok] - d[ok]
+    norm = float(np.sqrt(np.mean(d[ok] ** 2)))
+    out = {"rel_rms": float(np.sqrt(np.mean(diff**2)) / norm) if norm > 0 else None, "n": int(ok.sum()),
+           "rms": float(np.sqrt(np.mean(diff**2)))}
+    if s is not None:
+        ss = np.asarray(s, float)[ok]
+        good = np.isfinite(ss) & (ss > 0)
+        if good.any():
+            z = diff[good] / ss[good]
+            out["z_rms"] = float(np.sqrt(np.mean(z**2)))
+            out["frac_within_2sigma"] = float(np.mean(np.abs(z) <= 2))
+            return out
+    out["z_rms"] = None
+    out["frac_within_2sigma"] = None
+    return out
+
+
+def _v_err(rho, j, srho, sj, floor):
+    if sj is None:
+        return None
+    v = velocity(rho, j, floor)
+    sr = np.zeros_like(rho) if srho is None else np.nan_to_num(srho)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.nan_to_num(sj) ** 2 + np.nan_to_num(v) ** 2 * sr**2) / rho
+
+
+def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
+    """z-scores and relative errors of `sol` against `dem` (see module text)."""
+    check_same_box(dem.grid, sol.grid, f"{sol.path} vs {dem.path}")
+    regridded = not same_grid(dem.grid, sol.grid)
+    cmd, cms = dem.groups["cycle_mean"], sol.groups["cycle_mean"]
+    mod = {k: regrid(cms[k], sol.grid, dem.grid) for k in ("rho", "jx", "jz")}
+    out = {"regridded": regridded, "cycle_mean": {}, "phase": {}}
+    rd, rm = cmd["rho"], mod["rho"]
+    mask = (rd >= floor) & (rm >= floor)
+    e = lambda g, n: g.get(f"{n}_stderr")
+    srho = e(cmd, "rho")
+    out["cycle_mean"]["rho"] = _stats(np.where(mask, rm, np.nan), np.where(mask, rd, np.nan), srho)
+    for c in ("x", "z"):
+        vd = velocity(rd, cmd[f"j{c}"], floor)
+        vm = velocity(rm, mod[f"j{c}"], floor)
+        sv = _v_err(rd, cmd[f"j{c}"], srho, e(cmd, f"j{c}"), floor)
+        out["cycle_mean"][f"v{c}"] = _stats(np.where(mask, vm, np.nan), np.where(mask, vd, np.nan), sv)
+    if not (dem.has("phase", "rho") and sol.has("phase", "rho")):
+        out["phase"] = None
+        return out
+    pd, ps = dem.groups["phase"], sol.groups["phase"]
+    nph = pd["phase"].size
+    pm = {k: fourier_phase_interp(regrid(np.nan_to_num(ps[k]), sol.grid, dem.grid), ps["phase"], pd["phase"])
+          for k in ("rho", "jx", "jz") if k in ps}
+    scale = np.sqrt(nph)
+    derived_err = "phase *_stderr of the DEM fields"
+    def perr(n):
+        nonlocal derived_err
+        if f"{n}_stderr" in pd:
+            return pd[f"{n}_stderr"]
+        if f"{n}_stderr" in cmd:
+            derived_err = "cycle-mean stderr x sqrt(n_phase) (no phase stderr in the DEM fields)"
+            return np.broadcast_to(cmd[f"{n}_stderr"] * scale, pd["rho"].shape)
+        return None
+    prd, prm = pd["rho"], pm["rho"]
+    pmask = (prd >= floor) & (prm >= floor)
+    per_phase = {}
+    s_rho = perr("rho")
+    per_phase["rho"] = [_stats(np.where(pmask[k], prm[k], np.nan), np.where(pmask[k], prd[k], np.nan),
+                               None if s_rho is None else s_rho[k]) for k in range(nph)]
+    for c in ("x", "z"):
+        jd = pd.get(f"j{c}")
+        if jd is None or f"j{c}" not in pm:
+            continue
+        vd = velocity(prd, jd, floor)
+        vm = velocity(prm, pm[f"j{c}"], floor)
+        sj = perr(f"j{c}")
+        sv = None if sj is None else _v_err(prd, jd, s_rho, sj, floor)
+        per_phase[f"v{c}"] = [_stats(np.where(pmask[k], vm[k], np.nan), np.where(pmask[k], vd[k], np.nan),
+                                     None if sv is None else sv[k]) for k in range(nph)]
+    summary = {}
+    for n, lst in per_phase.items():
+        zs = [s["z_rms"] for s in lst if s["z_rms"] is not None]
+        rs = [s["rel_rms"] for s in lst if s["rel_rms"] is not None]
+        summary[n] = {"z_rms": float(np.sqrt(np.mean(np.square(zs)))) if zs else None,
+                      "z_rms_per_phase": [s["z_rms"] for s in lst],
+                      "rel_rms": float(np.sqrt(np.mean(np.square(rs)))) if rs else None,
+                      "rel_rms_per_phase": [s["rel_rms"] for s in lst]}
+    summary["error_bars"] = derived_err
+    out["phase"] = summary
+    return out

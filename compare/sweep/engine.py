@@ -1,0 +1,402 @@
+"""The sweep engine: prepare the case directories, build the Dask task graph, follow it.
+
+Every case is a chain of `compare.sweep.tasks.run_stage` tasks (dem → cg →
+fit A, fit B; solve A, solve B, stability A; → compare), submitted to a Dask
+cluster with their data dependencies, `retries` for crashes and resources
+{"MPI": ranks} for DEM. Dask schedules; this module only prepares, submits,
+records each finished task in the state file and draws the progress. The sweep
+ends with `granconv report` over the cases that completed.
+
+Cluster: a LocalCluster (processes, one thread each, scheduler on 127.0.0.1) by
+default, an existing scheduler by address, or SLURM through dask-jobqueue.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import re
+import shutil
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+from dask.base import tokenize
+
+from granconv.artifacts import atomic_path, set_aside
+from granconv.case import case_config
+from granconv.errors import InputError
+
+from compare.sweep.file import Sweep, case_toml
+from compare.sweep.status import n_failed, table, write_state
+from compare.sweep.tasks import DEPENDS, OK, STAGES, StageCrash, kill_stale, run_stage
+
+DUMP_BYTES_PER_GRAIN_FRAME = 120   # `dump custom` text line: id type x y z vx vy vz radius
+H5_BYTES_PER_GRAIN_FRAME = 56      # particles.h5: position + velocity float64, id
+# the long chain first: DEM → CG → fits feed compare; the solves and stability stand alone
+PRIORITY = {"dem": 50, "cg": 40, "fit": 30, "solve": 20, "stability": 15, "compare": 10}
+ADDRESS_RE = re.compile(r"^(tcp|tls|ucx|inproc)://[A-Za-z0-9_.\-\[\]:]+$|^[A-Za-z0-9_.\-]+:\d+$")
+
+
+def _io_error(out: Path, e: OSError) -> InputError:
+    if e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        return InputError(f"sweep output {out}: {e.strerror.lower()} (disk full or over quota); nothing was run")
+    return InputError(f"sweep output {out}: cannot write ({e.strerror})")
+
+
+def check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise _io_error(out, e) from None
+    if not os.access(out, os.W_OK):
+        raise InputError(f"--out {out}: not writable")
+
+
+def lock_out_dir(out: Path):
+    """Hold OUT/.sweep.lock for the sweep's lifetime: two sweeps never share a directory."""
+    try:
+        fd = os.open(out / ".sweep.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise _io_error(out, e) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise InputError(f"sweep directory {out}: another sweep is running in it (lock {out / '.sweep.lock'})") from None
+    return fd
+
+
+def _write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def prepare(sweep: Sweep, out: Path) -> list[Path]:
+    """Write OUT/sweep.toml and CASE_DIR/case.toml for every case (atomic; a different old file is set aside)."""
+    dirs = []
+    try:
+        src = sweep.path.read_text()
+        if not (out / "sweep.toml").is_file() or (out / "sweep.toml").read_text() != src:
+            if (out / "sweep.toml").exists():
+                set_aside(out / "sweep.toml")
+            _write_text(out / "sweep.toml", src)
+        for sc in sweep.cases:
+            cdir = out / sc.name
+            cdir.mkdir(exist_ok=True)
+            text = case_toml(case_config(sc.case))
+            p = cdir / "case.toml"
+            if p.is_file():
+                if p.read_text() == text:
+                    dirs.append(cdir)
+                    continue
+                set_aside(p)
+            _write_text(p, text)
+            dirs.append(cdir)
+    except OSError as e:
+        raise _io_error(out, e) from None
+    return dirs
+
+
+def _free_bytes(path: Path) -> int:
+    p = path
+    while not p.exists():
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+def estimate_dem_bytes(sweep: Sweep, out: Path, keep_dumps: bool, workers: int) -> int:
+    """Disk the DEM stage still needs: particles.h5 of every case to run, plus the raw dumps
+    (all of them with --keep-dumps, else those of `workers` cases at a time)."""
+    if "dem" not in sweep.stages:
+        return 0
+    h5, dumps = 0, []
+    for sc in sweep.cases:
+        if (out / sc.name / "particles.h5").is_file():
+            continue
+        frames = sc.case["run"]["cycles"] * sc.case["run"]["phases_per_cycle"]
+        n = sc.case["derived"]["n_grains"]
+        h5 += n * frames * H5_BYTES_PER_GRAIN_FRAME
+        dumps.append(n * frames * DUMP_BYTES_PER_GRAIN_FRAME)
+    dumps.sort(reverse=True)
+    return h5 + (sum(dumps) if keep_dumps else sum(dumps[:max(1, workers)]))
+
+
+def _silence_dask() -> None:
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    os.environ.setdefault("DASK_DISTRIBUTED__ADMIN__LOG_LENGTH", "0")
+    import logging
+    import warnings
+
+    warnings.filterwarnings("ignore", module=r"distributed(\..*)?")
+    for name in ("distributed", "distributed.nanny", "distributed.worker", "distributed.scheduler",
+                 "tornado", "asyncio", "bokeh"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path):
+    """(client, cluster or None, description); every failure to get a cluster is an InputError."""
+    _silence_dask()
+    import logging
+
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    # stages run for minutes, not the default half second: without this hint the scheduler keeps
+    # a dependent on its (busy) upstream's worker instead of handing it to an idle one
+    dask.config.set({"distributed.scheduler.unknown-task-duration": "5 minutes",
+                     "distributed.scheduler.default-task-durations":
+                         {f"sweep_{s}": "5 minutes" for s in DEPENDS}})
+
+    ranks = sweep.dem_ranks
+    if scheduler == "local":
+        n = workers or max(1, (os.cpu_count() or 1) // ranks)
+        try:  # the dashboard needs bokeh; the scheduler's HTTP server runs either way, on a free loopback port
+            import bokeh  # noqa: F401
+            dash = True
+        except ImportError:
+            dash = False
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0", resources={"MPI": ranks}, silence_logs=logging.CRITICAL,
+                               local_directory=str(out / ".dask-scratch"))
+        client = Client(cluster)
+        link = f", dashboard {cluster.dashboard_link}" if dash else ""
+        return client, cluster, f"LocalCluster on 127.0.0.1: {n} workers x 1 thread, MPI={ranks} each{link}"
+    if scheduler == "slurm":
+        try:
+            from dask_jobqueue import SLURMCluster
+        except ImportError:
+            raise InputError("--scheduler slurm needs dask-jobqueue: pip install 'granconv[slurm]'") from None
+        kw = {k: v for k, v in sweep.slurm.items() if k != "jobs"}
+        kw.setdefault("cores", ranks)
+        kw.setdefault("processes", 1)
+        kw.setdefault("memory", "4GB")
+        kw["worker_extra_args"] = [*kw.get("worker_extra_args", []), "--resources", f"MPI={ranks}"]
+        try:
+            cluster = SLURMCluster(**kw)
+        except (TypeError, ValueError, OSError) as e:
+            raise InputError(f"--scheduler slurm: cannot configure SLURMCluster ({e})") from None
+        jobs = workers or int(sweep.slurm.get("jobs", 1))
+        cluster.scale(jobs=jobs)
+        return Client(cluster), cluster, f"SLURMCluster: {jobs} jobs, MPI={ranks} per worker"
+    if not ADDRESS_RE.match(scheduler):
+        raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
+    timeout = dask.config.get("distributed.comm.timeouts.connect", "10s")
+    try:
+        client = Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError) as e:
+        raise InputError(f"--scheduler {scheduler}: cannot connect ({e.__class__.__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else 'no answer'})") from None
+    info = client.scheduler_info().get("workers", {})
+    if "dem" in sweep.stages and not any(w.get("resources", {}).get("MPI", 0) >= ranks for w in info.values()):
+        client.close()
+        raise InputError(f"--scheduler {scheduler}: no worker offers resource MPI>={ranks} "
+                         f"(start workers with `dask worker {scheduler} --resources MPI={ranks}`)")
+    return client, None, f"scheduler {scheduler}: {len(info)} workers"
+
+
+class Progress:
+    """tqdm bars per stage on a terminal; one line per finished task otherwise."""
+
+    def __init__(self, stages, n_cases, total):
+        self.tty = sys.stderr.isatty()
+        self.total, self.count = total, 0
+        self.bars = {}
+        if self.tty:
+            from tqdm import tqdm
+
+            cols = shutil.get_terminal_size((100, 24)).columns or 100
+            for i, s in enumerate(stages):
+                self.bars[s] = tqdm(total=n_cases, desc=s.ljust(11), position=i, file=sys.stderr,
+                                    leave=True, ncols=min(max(cols, 60), 140), unit="case")
+
+    def update(self, r: dict):
+        self.count += 1
+        if self.tty and r["stage"] in self.bars:
+            b = self.bars[r["stage"]]
+            b.set_postfix_str(f"{r['case']} {r['status']}", refresh=False)
+            b.update(1)
+        else:
+            extra = f": {r['reason']}" if r.get("reason") else ""
+            print(f"[{self.count}/{self.total}] {r['case']} {r['stage']}: {r['status']}"
+                  f" ({r.get('seconds', 0):.1f} s){extra}", file=sys.stderr, flush=True)
+
+    def close(self):
+        for b in self.bars.values():
+            b.close()
+
+
+def _stage_spec(sweep: Sweep, cdir: Path, name: str, stage: str, keep_dumps: bool) -> dict:
+    spec = {"case": name, "stage": stage, "case_dir": str(cdir), "options": {}}
+    if stage == "dem":
+        extra = []
+        if sweep.dem_ranks > 1:
+            extra += ["--np", str(sweep.dem_ranks)]
+        if keep_dumps:
+            extra += ["--keep-dumps"]
+        spec["extra_args"] = extra
+        spec["options"] = {"np": sweep.dem_ranks}
+        spec["threads"] = 1
+    if sweep.options.get(stage):
+        spec["extra_args"] = spec.get("extra_args", []) + sweep.options[stage]
+        spec["options"] = {**spec["options"], "args": sweep.options[stage]}
+    if stage == "compare":  # the fits are read too when the sweep makes them
+        spec["inputs"] = STAGES["compare"][1] + [f"{s}.json" for s in ("fit_A", "fit_B") if s in sweep.stages]
+    return spec
+
+
+def _classify_error(fut, case: str, stage: str) -> dict:
+    exc = fut.exception()
+    if isinstance(exc, StageCrash):
+        if exc.case == case and exc.stage == stage:
+            return {"status": "failed", "reason": exc.msg, "crash": True}
+        return {"status": "blocked", "reason": f"needs {exc.stage} (failed)"}
+    return {"status": "failed", "reason": f"{exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+            "crash": True}
+
+
+def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | None = None,
+              keep_dumps: bool = False) -> int:
+    if scheduler not in ("local", "slurm") and not ADDRESS_RE.match(scheduler):
+        raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
+    out = out.resolve()
+    if scheduler == "local" and "dem" in sweep.stages and not os.environ.get("GRANCONV_SWEEP_CLI"):
+        todo = [sc.name for sc in sweep.cases if not (out / sc.name / "particles.h5").is_file()]
+        exe = os.environ.get("GRANCONV_LIGGGHTS") or shutil.which("liggghts")
+        if todo and not (exe and os.access(exe, os.X_OK)):
+            raise InputError(f"LIGGGHTS executable not found (liggghts on PATH), needed by the dem stage of "
+                             f"{len(todo)} case(s); install it (make setup) or leave \"dem\" out of stages")
+    check_out_dir(out)
+    lock = lock_out_dir(out)
+    try:
+        kill_stale(f"{out}/", prefix=True, log=lambda m: print(f"granconv sweep: {m}", file=sys.stderr))
+        kill_stale(f"{out}::report")
+        dirs = prepare(sweep, out)
+        need = estimate_dem_bytes(sweep, out, keep_dumps, workers or (os.cpu_count() or 1))
+        free = _free_bytes(out)
+        if need > free:
+            print(f"granconv sweep: warning: the DEM runs need about {need / 1e9:.2f} GB "
+                  f"({'with' if keep_dumps else 'without'} raw dumps kept) but {out} has {free / 1e9:.2f} GB free",
+                  file=sys.stderr)
+        return _run(sweep, out, dirs, scheduler, workers, keep_dumps, need)
+    finally:
+        os.close(lock)
+
+
+def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
+    state = {"sweep": sweep.name, "sweep_file": str(sweep.path), "out": str(out), "pid": os.getpid(),
+             "host": socket.gethostname(), "started": time.time(), "state": "starting",
+             "stages": list(sweep.stages), "estimated_dem_bytes": need,
+             "cases": {sc.name: {s: {"status": "pending"} for s in sweep.stages} for sc in sweep.cases},
+             "varied": {sc.name: sc.varied for sc in sweep.cases}}
+    try:
+        write_state(out, state)
+    except OSError as e:
+        raise _io_error(out, e) from None
+    try:
+        client, cluster, desc = open_client(scheduler, workers, sweep, out)
+    except InputError as e:
+        state["state"] = f"not started: {e}"
+        write_state(out, state)
+        raise
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, on_term)
+    run_id = f"{os.getpid()}-{int(time.time())}"
+    futs, meta = {}, {}
+    try:
+        print(f"granconv sweep {sweep.name}: {len(sweep.cases)} cases x {len(sweep.stages)} stages on {desc}; "
+              f"output {out}", file=sys.stderr, flush=True)
+        state["state"] = "running"
+        state["engine"] = desc
+        write_state(out, state)
+        for sc, cdir in zip(sweep.cases, dirs):
+            cf = {}
+            for stage in sweep.stages:
+                deps = [cf[d] for d in DEPENDS[stage] if d in cf]
+                spec = _stage_spec(sweep, cdir, sc.name, stage, keep_dumps)
+                res = {"MPI": sweep.dem_ranks} if stage == "dem" else None
+                f = client.submit(run_stage, spec, *deps, key=f"sweep_{stage}-{tokenize(sc.name, run_id)}",
+                                  resources=res, retries=sweep.retries, pure=False,
+                                  priority=PRIORITY.get(stage.split("_")[0], 0))
+                cf[stage] = f
+                futs[f.key] = f
+                meta[f.key] = (sc.name, stage, [cf[d].key for d in DEPENDS[stage] if d in cf])
+        _follow(client, futs, meta, state, out, sweep)
+        _report(client, sweep, out, state)
+        state["state"] = "finished"
+        write_state(out, state)
+    except KeyboardInterrupt:
+        state["state"] = "interrupted"
+        write_state(out, state)
+        print("granconv sweep: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        try:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        except Exception:  # noqa: BLE001 — shutting down; the state is already written
+            pass
+    print(table(state))
+    rep = state.get("report") or {}
+    if rep.get("status") in OK:
+        print(f"report: {rep['path']}")
+    return 1 if n_failed(state) else 0
+
+
+def _follow(client, futs, meta, state, out, sweep) -> None:
+    from dask.distributed import as_completed
+
+    prog = Progress(sweep.stages, len(sweep.cases), len(futs))
+    try:
+        for fut in as_completed(list(futs.values())):
+            case, stage, _ = meta[fut.key]
+            if fut.status == "finished":
+                r = fut.result()
+            else:
+                r = {"case": case, "stage": stage, **_classify_error(fut, case, stage)}
+            state["cases"][case][stage] = {k: r.get(k) for k in ("status", "reason", "seconds", "host") if k in r}
+            write_state(out, state)
+            prog.update({"seconds": 0, **r})
+    finally:
+        prog.close()
+    # a task erred because its upstream crashed is "blocked", not a failure of its own
+    for key, (case, stage, deps) in meta.items():
+        cur = state["cases"][case][stage]
+        if cur["status"] == "failed" and any(state["cases"][case][meta[d][1]]["status"] not in OK for d in deps):
+            up = next(meta[d][1] for d in deps if state["cases"][case][meta[d][1]]["status"] not in OK)
+            state["cases"][case][stage] = {"status": "blocked", "reason": f"needs {up} (failed)"}
+    write_state(out, state)
+
+
+def _report(client, sweep, out, state) -> None:
+    if not sweep.report:
+        return
+    if "compare" not in sweep.stages:
+        state["report"] = {"status": "skipped", "reason": "the report needs the compare stage, not in this sweep"}
+        return
+    complete = [c for c, cs in state["cases"].items() if all(cs[s]["status"] in OK for s in sweep.stages)]
+    if not complete:
+        state["report"] = {"status": "skipped", "reason": "no case completed all its stages"}
+        return
+    inputs = [f"{c}/compare.json" for c in complete]
+    spec = {"case": "(sweep)", "stage": "report", "case_dir": str(out),
+            "argv": ["report", *[str(out / c) for c in complete], "--out", str(out / "report"),
+                     *sweep.options.get("report", [])],
+            "inputs": inputs, "outputs": ["report/index.html"], "options": {}}
+    f = client.submit(run_stage, spec, key=f"report-{os.getpid()}-{time.time()}", pure=False,
+                      retries=sweep.retries)
+    try:
+        r = f.result()
+    except StageCrash as e:
+        r = {"status": "failed", "reason": e.msg}
+    except Exception as e:  # noqa: BLE001 — a lost worker etc.: recorded, not raised
+        r = {"status": "failed", "reason": f"{e.__class__.__name__}: {e}"}
+    state["report"] = {"status": r["status"], "reason": r.get("reason", ""), "path": str(out / "report" / "index.html")}

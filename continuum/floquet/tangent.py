@@ -1,0 +1,189 @@
+"""Tangent-linear kernels of model A about the 1D base state, for perturbations ~ exp(iqx).
+
+Perturbation (real form): rho = rho0 + r(z,t) cos qx, w = w0 + w1(z,t) cos qx, u = u1(z,t) sin qx
+(u1 carries the phase i). Linearised model A:
+    r_t  = -q rho0 u1 - d_z(rho0 w1 + r w0)
+    u1_t = -w0 d_z u1 + q P'(rho0) r/rho0 + nu[d_zz u1 - q^2 u1] - nu chi q (q u1 + d_z w1)
+    w1_t = -d_z(w0 w1) - [d_z(P' r) - P0_z r/rho0]/rho0 + nu[d_zz w1 - q^2 w1] + nu chi d_z(q u1 + d_z w1)
+The z-discretisation is the exact Jacobian of `bouncing.base_rhs` (same staggered grid: r and u1 in
+cells, w1 on faces, u1 = w1 = 0 on the walls via odd ghosts / wall faces), the x-derivative is exact
+(Fourier), and RK4 is linearised stage by stage using the stored base stages, so at q = 0 the
+propagator over a period is exactly the derivative of the discrete period map (Newton uses it).
+Blocks: arrays (nz, m) / (nz+1, m) hold m perturbations at once.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from continuum.floquet.base_state import _p, _dp
+
+
+@njit(cache=True)
+def lin_rhs(y0, n, q, dz, T, b, nu, chi, R, W, U, dR, dW, dU):
+    """Linear RHS for a block; y0 = base stage state (rho0[n], w0[n+1])."""
+    m = R.shape[1]
+    inv = 1.0 / dz
+    inv2 = inv * inv
+    for i in range(n):
+        r0 = y0[i]
+        cs2r = _dp(r0, T, b) / r0
+        wc = 0.5 * (y0[n + i] + y0[n + i + 1])
+        for k in range(m):
+            um = U[i - 1, k] if i > 0 else -U[0, k]
+            up = U[i + 1, k] if i < n - 1 else -U[n - 1, k]
+            uc = U[i, k]
+            div = q * uc + (W[i + 1, k] - W[i, k]) * inv
+            dU[i, k] = (-wc * (up - um) * 0.5 * inv + q * cs2r * R[i, k]
+                        + nu * ((up - 2.0 * uc + um) * inv2 - q * q * uc) - nu * chi * q * div)
+            dR[i, k] = -q * r0 * uc
+    for j in range(1, n):
+        rb = 0.5 * (y0[j - 1] + y0[j])
+        wj = y0[n + j]
+        for k in range(m):
+            F = (W[j, k] * rb + wj * 0.5 * (R[j - 1, k] + R[j, k])) * inv
+            dR[j - 1, k] -= F
+            dR[j, k] += F
+    for k in range(m):
+        dW[0, k] = 0.0
+        dW[n, k] = 0.0
+    for j in range(1, n):
+        rl = y0[j - 1]
+        rr = y0[j]
+        rb = 0.5 * (rl + rr)
+        dP0 = _p(rr, T, b) - _p(rl, T, b)
+        a = _dp(rr, T, b)
+        c = _dp(rl, T, b)
+        wm = y0[n + j - 1]
+        wp = y0[n + j + 1]
+        for k in range(m):
+            pres = -(a * R[j, k] - c * R[j - 1, k]) * inv / rb + dP0 * inv / (rb * rb) * 0.5 * (R[j - 1, k] + R[j, k])
+            adv = -(wp * W[j + 1, k] - wm * W[j - 1, k]) * 0.5 * inv
+            lap = (W[j + 1, k] - 2.0 * W[j, k] + W[j - 1, k]) * inv2
+            ddiv = (q * (U[j, k] - U[j - 1, k]) + (W[j + 1, k] - 2.0 * W[j, k] + W[j - 1, k]) * inv) * inv
+            dW[j, k] = pres + adv + nu * (lap - q * q * W[j, k]) + nu * chi * ddiv
+
+
+@njit(cache=True)
+def _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, c):
+    """s = y + h k;  a += c k  (fused loops, no temporaries)."""
+    n, m = R.shape
+    for i in range(n):
+        for k in range(m):
+            sR[i, k] = R[i, k] + h * kR[i, k]
+            sU[i, k] = U[i, k] + h * kU[i, k]
+            aR[i, k] += c * kR[i, k]
+            aU[i, k] += c * kU[i, k]
+    for i in range(n + 1):
+        for k in range(m):
+            sW[i, k] = W[i, k] + h * kW[i, k]
+            aW[i, k] += c * kW[i, k]
+
+
+@njit(cache=True)
+def lin_period(stages, n, q, dz, T, b, nu, chi, dt, R, W, U):
+    """Advance the block (R, W, U) over the stored steps (one period) with linearised RK4, in place."""
+    nsteps = stages.shape[0]
+    m = R.shape[1]
+    kR = np.empty((n, m)); kW = np.empty((n + 1, m)); kU = np.empty((n, m))
+    sR = np.empty((n, m)); sW = np.empty((n + 1, m)); sU = np.empty((n, m))
+    aR = np.empty((n, m)); aW = np.empty((n + 1, m)); aU = np.empty((n, m))
+    for k in range(m):
+        W[0, k] = 0.0
+        W[n, k] = 0.0
+    h = 0.5 * dt
+    for s in range(nsteps):
+        aR[:, :] = 0.0; aW[:, :] = 0.0; aU[:, :] = 0.0
+        lin_rhs(stages[s, 0], n, q, dz, T, b, nu, chi, R, W, U, kR, kW, kU)
+        _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, 1.0)
+        lin_rhs(stages[s, 1], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, 2.0)
+        lin_rhs(stages[s, 2], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        _axpy_stage(R, W, U, dt, kR, kW, kU, sR, sW, sU, aR, aW, aU, 2.0)
+        lin_rhs(stages[s, 3], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        c = dt / 6.0
+        for i in range(n):
+            for k in range(m):
+                R[i, k] += c * (aR[i, k] + kR[i, k])
+                U[i, k] += c * (aU[i, k] + kU[i, k])
+        for i in range(n + 1):
+            for k in range(m):
+                W[i, k] += c * (aW[i, k] + kW[i, k])
+
+
+def nvec(n: int) -> int:
+    """Length of one perturbation vector: r (n cells), w1 (n-1 interior faces), u1 (n cells)."""
+    return 3 * n - 1
+
+
+def unpack(V: np.ndarray, n: int):
+    """Vectors (3n-1,) or (3n-1, m) → blocks R (n,m), W (n+1,m) with zero wall faces, U (n,m)."""
+    V = V.reshape(V.shape[0], -1)
+    m = V.shape[1]
+    R = np.array(V[:n], dtype=float, order="C", copy=True)
+    W = np.zeros((n + 1, m))
+    W[1:n] = V[n:2 * n - 1]
+    U = np.array(V[2 * n - 1:], dtype=float, order="C", copy=True)
+    return R, W, U
+
+
+def pack(R, W, U) -> np.ndarray:
+    n = R.shape[0]
+    return np.concatenate([R, W[1:n], U], axis=0)
+
+
+def period_map(base, q: float, V: np.ndarray) -> np.ndarray:
+    """Monodromy operator applied to V (3n-1,) or (3n-1, m): perturbations after one period."""
+    m, g = base.model, base.grid
+    shape = V.shape
+    R, W, U = unpack(np.asarray(V, dtype=float), g.nz)
+    lin_period(base.stages, g.nz, float(q), g.dz, m.T, m.b, m.nu, m.chi, base.dt, R, W, U)
+    return pack(R, W, U).reshape(shape)
+
+
+def tangent_period_q0(m, grid, nsteps, stages, v: np.ndarray) -> np.ndarray:
+    """Derivative of the discrete 1D period map applied to a base-state vector v = (rho[n], w[n+1])."""
+    n = grid.nz
+    R = np.array(v[:n], dtype=float).reshape(n, 1).copy()
+    W = np.array(v[n:], dtype=float).reshape(n + 1, 1).copy()
+    U = np.zeros((n, 1))
+    lin_period(stages, n, 0.0, grid.dz, m.T, m.b, m.nu, m.chi, 2.0 * math.pi / nsteps, R, W, U)
+    return np.concatenate([R[:, 0], W[:, 0]])
+
+
+def lin_rhs_numpy(y0, n, q, dz, T, b, nu, chi, R, W, U):
+    """Straightforward numpy version of `lin_rhs` (same scheme; reference for tests and the bench)."""
+    rho0, w0 = y0[:n, None], y0[n:, None]
+    P0 = T * rho0 / (1.0 - b * rho0)
+    dP = T / (1.0 - b * rho0) ** 2
+    Ug = np.concatenate([-U[:1], U, -U[-1:]], axis=0)          # odd ghosts: u1 = 0 on the walls
+    wc = 0.5 * (w0[:-1] + w0[1:])
+    div = q * U + (W[1:] - W[:-1]) / dz
+    dU = (-wc * (Ug[2:] - Ug[:-2]) / (2 * dz) + q * dP / rho0 * R
+          + nu * ((Ug[2:] - 2 * U + Ug[:-2]) / dz**2 - q * q * U) - nu * chi * q * div)
+    rb = 0.5 * (rho0[:-1] + rho0[1:])
+    F = np.zeros_like(W)
+    F[1:-1] = W[1:-1] * rb + w0[1:-1] * 0.5 * (R[:-1] + R[1:])
+    dR = -q * rho0 * U - (F[1:] - F[:-1]) / dz
+    dW = np.zeros_like(W)
+    pres = -(dP[1:] * R[1:] - dP[:-1] * R[:-1]) / (dz * rb) + (P0[1:] - P0[:-1]) / (dz * rb**2) * 0.5 * (R[:-1] + R[1:])
+    adv = -(w0[2:] * W[2:] - w0[:-2] * W[:-2]) / (2 * dz)
+    lap = (W[2:] - 2 * W[1:-1] + W[:-2]) / dz**2
+    ddiv = (div[1:] - div[:-1]) / dz
+    dW[1:-1] = pres + adv + nu * (lap - q * q * W[1:-1]) + nu * chi * ddiv
+    return dR, dW, dU
+
+
+def lin_period_numpy(stages, n, q, dz, T, b, nu, chi, dt, R, W, U):
+    """Straightforward numpy version of `lin_period` (bench reference)."""
+    W[0] = 0.0
+    W[n] = 0.0
+    for s in range(stages.shape[0]):
+        k1 = lin_rhs_numpy(stages[s, 0], n, q, dz, T, b, nu, chi, R, W, U)
+        k2 = lin_rhs_numpy(stages[s, 1], n, q, dz, T, b, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k1)))
+        k3 = lin_rhs_numpy(stages[s, 2], n, q, dz, T, b, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k2)))
+        k4 = lin_rhs_numpy(stages[s, 3], n, q, dz, T, b, nu, chi, *(a + dt * k for a, k in zip((R, W, U), k3)))
+        for a, c1, c2, c3, c4 in zip((R, W, U), k1, k2, k3, k4):
+            a += dt / 6.0 * (c1 + 2 * c2 + 2 * c3 + c4)

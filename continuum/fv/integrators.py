@@ -1,0 +1,116 @@
+"""Time steppers: separate objects acting on a `Scheme`.
+
+- `Explicit`: SSP-RK3 (Shu–Osher) on everything; the step obeys the advective limit
+  Σ(|v|+c)/h · dt ≤ cfl and the viscous one (the SSP-RK3 real-axis bound 2.51, used as 2).
+- `IMEX`: Strang splitting  V(dt/2) · H(dt) · V(dt/2), H = SSP-RK3 on the hyperbolic part
+  and the body force, V = the L-stable SDIRK2 viscous step solved exactly (sine/Fourier
+  transform for χ = 0, sparse LU otherwise). Only the advective limit remains.
+
+A model with a stiff local source (`has_relax`) gets it as the outermost Strang
+substeps R(dt/2) ... R(dt/2) in both steppers (exact/implicit update from the model).
+Both are second order in time for smooth flow.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from granconv.errors import InputError
+
+from continuum.fv.viscous import make_viscous
+
+VISC_STABLE = 2.0  # |dt λ| allowed for SSP-RK3 on the negative real axis (true bound ≈ 2.51)
+
+
+class _Base:
+    name = "?"
+
+    def __init__(self, scheme, cfl: float = 0.4):
+        self.s = scheme
+        self.cfl = float(cfl)
+        shape = (3, scheme.grid.nz, scheme.grid.nx)
+        self._k = np.empty(shape)
+
+    def _relax(self, U, t, h):
+        m = self.s.model
+        if not m.has_relax or h == 0.0:
+            return U
+        vx, vz = U[1] / U[0], U[2] / U[0]
+        m.relax(U[0], vx, vz, t, h)
+        U[1] = U[0] * vx
+        U[2] = U[0] * vz
+        return U
+
+    def _rk3(self, U, t, dt, viscous):
+        k = self._k
+        s = self.s
+        s.rhs(U, t, k, viscous)
+        U1 = U + dt * k
+        s.rhs(U1, t + dt, k, viscous)
+        U2 = 0.75 * U + 0.25 * (U1 + dt * k)
+        s.rhs(U2, t + 0.5 * dt, k, viscous)
+        # (U + 2 U3*)/3, not U/3 + (2/3) U3*: fl(1/3) + fl(2/3) = 1 − 2⁻⁵⁴ would drift the mass systematically
+        return (U + 2.0 * (U2 + dt * k)) / 3.0
+
+    def limits(self, rate: float) -> tuple[float, float]:
+        """(advective dt limit, viscous dt limit) for the current advective rate."""
+        raise NotImplementedError
+
+    def dt_allowed(self, rate: float) -> float:
+        adv, visc = self.limits(rate)
+        return min(adv, visc)
+
+
+class Explicit(_Base):
+    name = "explicit"
+    stages = 3
+
+    def limits(self, rate):
+        adv = self.cfl / rate if rate > 0 else np.inf
+        vr = self.s.viscous_rate()
+        visc = VISC_STABLE / vr if vr > 0 else np.inf
+        return adv, visc
+
+    def step(self, U, t, dt):
+        U = self._relax(U.copy(), t, 0.5 * dt)
+        U = self._rk3(U, t, dt, viscous=True)
+        return self._relax(U, t + 0.5 * dt, 0.5 * dt)
+
+
+class IMEX(_Base):
+    name = "imex"
+    stages = 3
+
+    def __init__(self, scheme, cfl: float = 0.4):
+        super().__init__(scheme, cfl)
+        m = scheme.model
+        self.visc = make_viscous(scheme.grid, m.nu, m.chi, scheme.periodic)
+
+    def limits(self, rate):
+        return (self.cfl / rate if rate > 0 else np.inf), np.inf
+
+    def _viscous(self, U, h):
+        if self.visc is None:
+            return U
+        u, w = self.visc.step(U[1] / U[0], U[2] / U[0], h)
+        U[1] = U[0] * u
+        U[2] = U[0] * w
+        return U
+
+    def step(self, U, t, dt):
+        h = 0.5 * dt
+        U = self._relax(U.copy(), t, h)
+        U = self._viscous(U, h)
+        U = self._rk3(U, t, dt, viscous=False)
+        U = self._viscous(U, h)
+        return self._relax(U, t + h, h)
+
+
+INTEGRATORS = {"explicit": Explicit, "imex": IMEX}
+
+
+def make_integrator(name: str, scheme, cfl: float = 0.4):
+    try:
+        cls = INTEGRATORS[name]
+    except KeyError:
+        raise InputError(f"continuum.integrator = {name!r} is invalid; allowed: {', '.join(INTEGRATORS)}") from None
+    return cls(scheme, cfl)

@@ -1,0 +1,84 @@
+"""The spatial discretisation: model + grid + boundary rule → right-hand side and limits.
+
+State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell averages).
+`rhs` evaluates −∇·F(U) + ρ a(t) (+ the explicit viscous term when asked) with the
+compiled kernels (`backend="numba"`) or the straightforward numpy ones (`"numpy"`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from granconv.errors import InputError, SolverBlowUp
+
+from continuum.fv import kernels_numpy
+
+BAD = {1: "NaN/inf in the state", 2: "density rho <= 0", 3: "density rho >= 1/b (pressure law diverges)"}
+
+
+class Scheme:
+    def __init__(self, model, grid, periodic: bool = False, backend: str = "numba"):
+        if not periodic and grid.nx < 3:
+            raise InputError(f"continuum.nx = {grid.nx} is too small for side walls; allowed: nx >= 3 (or periodic x)")
+        if grid.nz < 3:
+            raise InputError(f"continuum.nz = {grid.nz} is too small; allowed: nz >= 3")
+        self.model, self.grid, self.periodic = model, grid, bool(periodic)
+        if backend == "numba":
+            from continuum.fv import kernels_numba
+            self.k = kernels_numba.build(model.eos)
+        elif backend == "numpy":
+            self.k = kernels_numpy.NumpyKernels(model.eos)
+        else:
+            raise InputError(f"backend = {backend!r} is invalid; allowed: 'numba', 'numpy'")
+        self.backend = backend
+        self.p = np.asarray(model.eos_params, dtype=np.float64)
+        self.rmax = float(model.rho_max)
+        shape = (grid.nz, grid.nx)
+        self.u = np.zeros(shape)
+        self.w = np.zeros(shape)
+        self.c = np.zeros(shape)
+        self.idx = 0.0 if (periodic and grid.nx == 1) else 1.0 / grid.dx
+        self.idz = 1.0 / grid.dz
+        self.forcing = None  # optional callable (t, U, out) adding a source (manufactured solutions)
+        self.rhs_calls = 0
+
+    # ------------------------------------------------------------------ operators
+    def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
+        g, m = self.grid, self.model
+        self.k.primitives(U[0], U[1], U[2], self.u, self.w, self.c, self.p)
+        ax, az = m.body_force(t)
+        self.k.hyperbolic(U[0], self.u, self.w, self.c, out[0], out[1], out[2], g.dx, g.dz, float(ax), float(az),
+                          self.p, self.rmax, self.periodic)
+        if viscous and m.nu != 0.0:
+            self.k.viscous(U[0], self.u, self.w, out[1], out[2], g.dx, g.dz, m.nu, m.chi, self.periodic)
+        if self.forcing is not None:
+            self.forcing(t, U, out)
+        self.rhs_calls += 1
+        return out
+
+    def viscous_rate(self) -> float:
+        """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)."""
+        m = self.model
+        return m.nu * (1.0 + m.chi) * 4.0 * (self.idx**2 + self.idz**2)
+
+    def velocities(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return U[1] / U[0], U[2] / U[0]
+
+    # ------------------------------------------------------------------ checks
+    def scan(self, U: np.ndarray) -> tuple[float, int, int, int]:
+        """(advective rate Σ(|v|+c)/h, k, i of its max, bad code) — see `BAD`."""
+        with np.errstate(all="ignore"):
+            self.k.primitives(U[0], U[1], U[2], self.u, self.w, self.c, self.p)
+        r, k, i, code = self.k.scan(U[0], self.u, self.w, self.c, self.p, self.rmax, self.idx, self.idz)
+        return float(r), int(k), int(i), int(code)
+
+    def where(self, k: int, i: int) -> str:
+        g = self.grid
+        return f"x = {(i + 0.5) * g.dx:.4g}, z = {(k + 0.5) * g.dz:.4g} (cell i={i}, k={k})"
+
+    def blow_up(self, t: float, k: int, i: int, why: str) -> SolverBlowUp:
+        return SolverBlowUp(f"t = {t:.6g} (cycle {t / (2 * math.pi):.3f}), at {self.where(k, i)}: {why}")
+
+    def mass(self, U: np.ndarray) -> float:
+        return float(np.sum(U[0]) * self.grid.dx * self.grid.dz)
