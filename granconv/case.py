@@ -119,13 +119,23 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "height": C("lid", "lid", "bed", doc="continuum box height: DEM lid height or settled bed height"),
         "nx": I(32, 2, 4096, "grid cells across"),
         "nz": I(32, 2, 4096, "grid cells up"),
-        "cycles": I(20, 1, 1_000_000, "periods integrated"),
+        "cycles": I(20, 1, 1_000_000, "periods integrated (converge = off); otherwise the fewest periods before a criterion may end the run"),
         "average_cycles": I(5, 1, 1_000_000, "last periods used for the averages"),
         "phase_bins": I(16, 1, 1024, "phase bins of the phase-resolved output"),
         "integrator": C("imex", "imex", "explicit", doc="time stepper"),
         "cfl": F(0.4, 0.0, 1.0, "Courant number of the adaptive step", lo_open=True),
         "x_boundary": C("wall", "wall", "periodic", doc="side walls (no slip) or periodic in x (nx = 1: a 1D column)"),
         "perturbation": F(0.0, 0.0, 0.5, "relative amplitude of a smooth seeded initial density perturbation"),
+        "converge": C("auto", "auto", "periodic", "stationary", "off",
+                      doc="criterion that ends a solve: auto = periodic or stationary, whichever is met first "
+                          "(capped at max_cycles); off = exactly `cycles` periods (the criteria are still evaluated)"),
+        "max_cycles": I(400, 1, 1_000_000, "cap on the periods of a solve that runs until converged"),
+        "periodic_tol": F(1e-6, 0.0, 1.0, "periodic: largest period-to-period change of the cycle-mean fields and "
+                          "net row mass flux, relative to the field's scale", lo_open=True),
+        "stationary_tol": F(0.05, 0.0, 1.0, "stationary: standard error of the mean flow (psi) relative to its "
+                            "maximum", lo_open=True),
+        "accelerator": C("none", "none", "anderson", "newton",
+                         doc="periodic-orbit accelerator of the period map (none = plain stepping)"),
     },
     "model_b": {
         "c0_sq": F(None, 0.0, 1e6, "sound speed squared (default: continuum.T)", lo_open=True, optional=True),
@@ -221,6 +231,9 @@ def _cross_checks(case: dict) -> None:
     if run["transient_cycles"] >= run["cycles"]:
         raise _bad("run.transient_cycles", run["transient_cycles"],
                    why=f"allowed: fewer than run.cycles ({run['cycles']})")
+    if cont["converge"] != "off" and cont["max_cycles"] < cont["cycles"]:
+        raise _bad("continuum.max_cycles", cont["max_cycles"],
+                   why=f"allowed: at least continuum.cycles ({cont['cycles']})")
     if cont["average_cycles"] > cont["cycles"]:
         raise _bad("continuum.average_cycles", cont["average_cycles"],
                    why=f"allowed: at most continuum.cycles ({cont['cycles']})")
