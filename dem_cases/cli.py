@@ -19,6 +19,7 @@ from granconv.case import case_config, load_case, units_of
 from granconv.errors import InputError
 
 from dem_cases import generate as gen
+from dem_cases.euler import EULER_DIR
 from dem_cases.ingest import ingest
 from dem_cases.params import plan
 from dem_cases.dumpread import truncate_from_step
@@ -90,6 +91,9 @@ def run(args) -> int:
             say(f"{target} is up to date (input hash {h[:12]}); skipping")
             return 0
     p = plan(case)
+    if case["run"]["euler_check"] and p.frame != "box":
+        raise InputError(f"run.euler_check = true needs run.frame = \"box\" (got {p.frame!r}): "
+                         f"LIGGGHTS's euler cells do not move with the lab-frame walls")
     st0 = _state(out / "dem")
     if not (st0.get("input_hash") == h and st0.get("status") == "liggghts_done"):
         find_liggghts()  # fail early, before anything is moved or written
@@ -133,6 +137,8 @@ def run(args) -> int:
             gen.write_meshes(dem, p)
         if p.frame == "lab":
             (dem / gen.PLATE).mkdir(exist_ok=True)
+        if case["run"]["euler_check"]:
+            (dem / EULER_DIR).mkdir(exist_ok=True)
         write_json_atomic(dem / STATE, {"input_hash": h, "status": "running", "np": args.np})
         mass = case["derived"]["total_mass_kg"]
         say(f"{p.n_grains} grains, {p.frame} frame, dt = {p.dt:.4g} s ({p.timestep_fraction:.3f} Rayleigh time), "
@@ -167,6 +173,7 @@ def run(args) -> int:
         for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
             (dem / name).unlink(missing_ok=True)
         shutil.rmtree(dem / gen.PLATE, ignore_errors=True)
+        shutil.rmtree(dem / EULER_DIR, ignore_errors=True)
         for f in dem.glob("restart.*.bin"):  # checkpoints; restart.final stays
             f.unlink()
         write_json_atomic(dem / STATE, {"input_hash": h, "status": "ingested", "np": args.np, "stats": stats})

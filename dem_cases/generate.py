@@ -13,6 +13,7 @@ from string import Template
 
 from granconv.units import G_STANDARD
 
+from dem_cases.euler import CELL_SIZE_RELATIVE, EULER_DIR
 from dem_cases.params import RunPlan
 
 # files inside CASE_DIR/dem/
@@ -34,7 +35,7 @@ def template_text(name: str) -> str:
 
 def template_bundle() -> dict:
     """Every template's text (hashed into the stage's input hash)."""
-    names = ["vibrated_bed.in", "walls_box.in", "walls_mesh.in", "drive_box.in", "drive_lab.in", "contacts.in", "contact_computes.in",
+    names = ["vibrated_bed.in", "walls_box.in", "walls_mesh.in", "drive_box.in", "drive_lab.in", "contacts.in", "contact_computes.in", "euler.in",
              "create.in", "resume.in", "insert.in", "settle.in"]
     return {n: template_text(n) for n in names}
 
@@ -118,6 +119,7 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
         "gamma": _fmt(p.gamma), "omega": _fmt(p.omega), "amplitude": _fmt(p.amplitude),
         "period": _fmt(p.period), "plate_v0": _fmt(p.amplitude * p.omega),
         "pair_file": PAIRS, "wall_file": WALLS,
+        "euler_dir": EULER_DIR, "euler_cell_relative": _fmt(CELL_SIZE_RELATIVE),
     }
     sub = lambda name: Template(template_text(name)).substitute(v)  # noqa: E731
     v["start_block"] = sub("resume.in") if resume_from else sub("create.in")
@@ -127,6 +129,7 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
     v["drive"] = sub("drive_lab.in" if lab else "drive_box.in")
     v["contacts"] = sub("contacts.in") if contacts else "# contacts not recorded (run.record_contacts = false)"
     v["contact_computes"] = sub("contact_computes.in") if contacts else ""
+    v["contacts"] += "\n" + (sub("euler.in") if case["run"]["euler_check"] else "# no fix ave/euler (run.euler_check = false)")
     v["plate_dump"] = (f"dump            plate all mesh/stl {p.dump_every} {PLATE}/bottom_*.stl bottom"
                        if lab else "# box frame: walls do not move")
     return Deck(Template(template_text("vibrated_bed.in")).substitute(v), uses_mesh)

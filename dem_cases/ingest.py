@@ -17,6 +17,7 @@ from granconv.errors import InputError
 from granconv.units import Units
 
 from dem_cases.dumpread import iter_dump, read_local
+from dem_cases.euler import EULER_DIR, write_euler
 from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
@@ -105,6 +106,8 @@ def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, du
     if record_contacts:
         parts = {"id": ids, "position": pos_ds, "box_edges": edges}
         _write_contacts(f, _contacts(dem_dir, p, units, want, parts, pair_name, wall_name), arr)
+    if (dem_dir / EULER_DIR).is_dir():
+        write_euler(f, dem_dir, want, arr["time"], p, units)
     return F
 
 

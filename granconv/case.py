@@ -101,6 +101,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "timestep_fraction": F(0.15, 0.001, 2.0, "DEM step as a fraction of the Rayleigh time"),
         "frame": C("box", "box", "lab", doc="vibrate by modulated gravity (box) or a moving mesh (lab)"),
         "record_contacts": Field(bool, False, doc="dump per-contact forces for the contact stress"),
+        "euler_check": Field(bool, False, doc="also record LIGGGHTS's own fix ave/euler cell averages (box frame)"),
     },
     "cg": {
         "kernel": C("lucy", "lucy", "gaussian", doc="coarse-graining kernel"),
