@@ -26,7 +26,7 @@ class Scheme:
         self.model, self.grid, self.periodic = model, grid, bool(periodic)
         if backend == "numba":
             from continuum.fv import kernels_numba
-            self.k = kernels_numba.build(model.eos)
+            self.k = kernels_numba.NumbaKernels(model.eos)
         elif backend == "numpy":
             self.k = kernels_numpy.NumpyKernels(model.eos)
         else:

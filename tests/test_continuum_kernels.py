@@ -1,0 +1,65 @@
+"""The compiled finite-volume kernels: cached on disk across processes, any model file's pressure law."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+PROBE = textwrap.dedent("""
+    import json, sys
+    import numba
+    import numpy as np
+    sys.path.insert(0, sys.argv[1])
+    import law_c
+    from continuum.fv import kernels_numba as kn
+    from continuum.models.base import eos_isothermal
+    r = np.full((4, 5), 0.5); z = np.zeros((4, 5)); u, w, c = z.copy(), z.copy(), z.copy()
+    out = {}
+    for name, law in (("isothermal", eos_isothermal), ("new_law", law_c.eos)):
+        kn.primitives(kn.kernel_eos(law), r, z, z, u, w, c, np.array([2.0, 0.5]))
+        out[name] = float(c[0, 0])
+    st = kn.primitives.stats
+    print(json.dumps({"c": out, "hits": sum(st.cache_hits.values()), "misses": sum(st.cache_misses.values())}))
+""")
+
+LAW_C = textwrap.dedent("""
+    import numba
+
+    @numba.njit(cache=True)
+    def eos(rho, p):
+        return p[0] * rho * rho, 2.0 * p[0] * rho
+""")
+
+
+def _probe(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"),
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path)], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
+    """Dispatcher-typed pressure laws do not defeat cache=True: the second process compiles nothing."""
+    (tmp_path / "law_c.py").write_text(LAW_C)
+    first = _probe(tmp_path)
+    second = _probe(tmp_path)
+    assert first["misses"] == 2 and first["hits"] == 0, first
+    assert second["misses"] == 0 and second["hits"] == 2, second
+    # a law from a new file works without touching the kernels: c² = 2 p0 ρ; isothermal c² = T/(1 − bρ)²
+    assert abs(second["c"]["new_law"] - (2 * 2.0 * 0.5) ** 0.5) < 1e-14
+    assert abs(second["c"]["isothermal"] - (2.0 / (1 - 0.25) ** 2) ** 0.5) < 1e-14
+
+
+def test_a_changed_law_recompiles(tmp_path):
+    """The kernel's cache entry is keyed by the law's source: editing the law is not served stale code."""
+    (tmp_path / "law_c.py").write_text(LAW_C)
+    _probe(tmp_path)
+    (tmp_path / "law_c.py").write_text(LAW_C.replace("2.0 * p[0] * rho", "4.0 * p[0] * rho"))
+    again = _probe(tmp_path)
+    assert again["misses"] == 1 and again["hits"] == 1, again
+    assert abs(again["c"]["new_law"] - (4 * 2.0 * 0.5) ** 0.5) < 1e-14
