@@ -26,6 +26,7 @@ STAGES = [
     ("compare", "compare.comparison.cli", "compare DEM fields with model A and B solutions in a run directory"),
     ("report", "compare.report.cli", "write the HTML report for one or more run directories"),
     ("sweep", "compare.sweep.cli", "run a batch sweep of cases on Dask, resumable"),
+    ("campaign", "compare.campaign.cli", "summarise sweeps: per-case rolls with seed error bars, onset fit, verdicts"),
 ]
 
 

@@ -1,0 +1,70 @@
+"""Campaign figures: DEM, model A and model B against the aspect ratio or Γ, seed error bars."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+STYLE = {"dem": dict(color="black", marker="o", label="DEM"),
+         "A": dict(color="tab:blue", marker="s", label="model A"),
+         "B": dict(color="tab:orange", marker="^", label="model B")}
+QUANTITIES = [("n_rolls", "rolls in the bed"), ("strongest_height_over_bed", "strongest roll: height / bed height"),
+              ("strongest_wall_distance_over_width", "strongest roll: wall distance / width"),
+              ("circulation", "circulation max|ψ| (solid fraction × g²/ω³)"), ("walls_down", "side walls with downflow (of 2)")]
+
+
+def _series(groups, src, key, xkey):
+    xs, ys, es = [], [], []
+    for g in groups:
+        m = g[src][key]
+        if m["mean"] is not None:
+            xs.append(g[xkey])
+            ys.append(m["mean"])
+            es.append(m["err"] or 0.0)
+    return np.array(xs), np.array(ys), np.array(es)
+
+
+def quantity_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title: str) -> Path:
+    """One panel per roll quantity, DEM / A / B side by side (small x offsets keep bars apart)."""
+    fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(3.3 * len(QUANTITIES), 3.2), constrained_layout=True)
+    span = max((g[xkey] for g in groups), default=1) - min((g[xkey] for g in groups), default=0) or 1.0
+    for ax, (key, label) in zip(axes, QUANTITIES):
+        for k, src in enumerate(("dem", "A", "B")):
+            x, y, e = _series(groups, src, key, xkey)
+            if x.size:
+                ax.errorbar(x + (k - 1) * 0.012 * span, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[src])
+        ax.set_xlabel(xlabel)
+        ax.set_title(label, fontsize=9)
+        if key in ("strongest_height_over_bed", "strongest_wall_distance_over_width"):
+            ax.set_ylim(0, 1.05 if key == "strongest_height_over_bed" else 0.55)
+    axes[0].legend(fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def onset_figure(groups: list[dict], fit: dict, out: Path, title: str) -> Path:
+    """DEM circulation against Γ with the fitted threshold law, and models A and B beside it."""
+    from compare.campaign.onset import threshold_law
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), constrained_layout=True)
+    for src in ("dem", "A", "B"):
+        x, y, e = _series(groups, src, "circulation", "gamma")
+        if x.size:
+            ax.errorbar(x, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[src])
+    if fit.get("status") == "ok" and "gamma_c" in fit:
+        g = np.linspace(min(fit["gammas"]), max(fit["gammas"]), 200)
+        ax.plot(g, threshold_law(g, fit["s0"], fit["amplitude"], fit["gamma_c"], fit["beta"]), "k--", lw=0.8,
+                label=f"DEM fit Γc = {fit['gamma_c']:.2f} ± {fit.get('gamma_c_err', float('nan')):.2f}")
+    ax.set_xlabel("Γ")
+    ax.set_ylabel("circulation max|ψ|")
+    ax.legend(fontsize=8, frameon=False)
+    ax.set_title(title, fontsize=10)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out

@@ -1,0 +1,78 @@
+"""Onset of convection from roll strength against Γ: S = A (Γ − Γc)^β above Γc, S0 below.
+
+The fit is weighted least squares on the per-Γ seed means (error bars: seed-to-seed standard
+errors); the errors of Γc and β come from a bootstrap over seeds (each Γ's seeds resampled with
+replacement, the fit redone). A sharp onset is only claimed when the threshold model beats the
+smooth alternative S = S0 + A Γ^β (no threshold) by its Akaike information criterion; otherwise
+the result says there is no evidence of a sharp onset.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import curve_fit
+
+
+def threshold_law(g, s0, a, gc, beta):
+    return s0 + a * np.clip(g - gc, 0.0, None) ** beta
+
+
+def smooth_law(g, s0, a, beta):
+    return s0 + a * g ** beta
+
+
+def _fit(law, g, s, err, p0, bounds):
+    try:
+        p, _ = curve_fit(law, g, s, p0=p0, sigma=err, absolute_sigma=True, bounds=bounds, maxfev=20000)
+    except (RuntimeError, ValueError):
+        return None, math.inf
+    chi2 = float(np.sum(((law(g, *p) - s) / err) ** 2))
+    return p, chi2
+
+
+def fit_onset(per_seed: dict[float, list[float]], n_boot: int = 500, seed: int = 0) -> dict:
+    """per_seed: Γ → the strengths of its seeds. Returns Γc, β with bootstrap errors and the AIC test."""
+    gammas = np.array(sorted(per_seed))
+    if len(gammas) < 5:
+        return {"status": "too few Γ values", "n_gamma": int(len(gammas))}
+
+    def means(samples):
+        s = np.array([np.mean(samples[g]) for g in gammas])
+        e = np.array([np.std(samples[g], ddof=1) / math.sqrt(len(samples[g])) if len(samples[g]) > 1 else 0.0
+                      for g in gammas])
+        floor = max(1e-3 * float(np.max(np.abs(s))), 1e-12)
+        return s, np.maximum(e, floor)
+
+    def both(samples):
+        s, e = means(samples)
+        lo, hi = float(gammas[0]), float(gammas[-1])
+        pt, chi_t = _fit(threshold_law, gammas, s, e, [s[0], max(s[-1] - s[0], 1e-9), 0.5 * (lo + hi), 1.0],
+                         ([-np.inf, 0, lo - 1.0, 0.1], [np.inf, np.inf, hi, 4.0]))
+        ps, chi_s = _fit(smooth_law, gammas, s, e, [s[0], max(s[-1] - s[0], 1e-9), 1.0],
+                         ([-np.inf, 0, 0.1], [np.inf, np.inf, 8.0]))
+        return pt, chi_t, ps, chi_s
+
+    pt, chi_t, ps, chi_s = both(per_seed)
+    rng = np.random.default_rng(seed)
+    boot = []
+    for _ in range(n_boot):
+        sample = {g: list(rng.choice(per_seed[g], size=len(per_seed[g]), replace=True)) for g in gammas}
+        b, *_ = both(sample)
+        if b is not None:
+            boot.append(b)
+    boot = np.array(boot) if boot else np.zeros((0, 4))
+    d_aic = (chi_s + 2 * 3) - (chi_t + 2 * 4)   # > 0: the threshold law is preferred
+    out = {"status": "ok", "n_gamma": int(len(gammas)), "gammas": gammas.tolist(),
+           "chi2_threshold": chi_t, "chi2_smooth": chi_s, "delta_aic": float(d_aic),
+           "sharp_onset": bool(pt is not None and d_aic > 2.0), "n_boot": int(len(boot))}
+    if pt is not None:
+        out.update({"s0": float(pt[0]), "amplitude": float(pt[1]), "gamma_c": float(pt[2]), "beta": float(pt[3])})
+    if len(boot) > 10:
+        for k, name in ((2, "gamma_c"), (3, "beta")):
+            lo, hi = np.percentile(boot[:, k], [16, 84])
+            out[f"{name}_err"] = float(np.std(boot[:, k], ddof=1))
+            out[f"{name}_68"] = [float(lo), float(hi)]
+    if ps is not None:
+        out["smooth"] = {"s0": float(ps[0]), "amplitude": float(ps[1]), "beta": float(ps[2])}
+    return out

@@ -1,0 +1,69 @@
+"""campaign.html from compare/campaign/templates/campaign.html (string.Template, no HTML in code paths)."""
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+from string import Template
+
+from granconv.artifacts import atomic_path
+
+from compare.campaign.collect import SOURCES
+
+TEMPLATE = Path(__file__).resolve().parent / "templates" / "campaign.html"
+LABEL = {"dem": "DEM", "A": "model A", "B": "model B"}
+
+
+def fmt(v, e=None) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    s = f"{v:.3g}"
+    if e is not None and isinstance(e, (int, float)) and math.isfinite(e):
+        s += f" ± {e:.2g}"
+    return s
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def verdict_rows(verdicts: list[dict]) -> list[list[str]]:
+    rows = []
+    for v in verdicts:
+        cells = [html.escape(v["claim"]), html.escape(v["measure"])]
+        for src in SOURCES:
+            a = v.get(src)
+            cells.append("–" if a is None else f"{fmt(a.get('value'), a.get('err'))}<br>{html.escape(a['reading'])}")
+        rows.append(cells)
+    return rows
+
+
+def group_rows(groups: list[dict]) -> list[list[str]]:
+    rows = []
+    for g in groups:
+        for src in SOURCES:
+            s = g[src]
+            fit = ", ".join(f"{n} = {fmt(m['mean'], m['err'])}" for n, m in (s.get("fit") or {}).items())
+            conv = "" if src == "dem" else f"{s.get('converged', 0)}/{s['seeds']} converged; fit {s.get('fit_converged', 0)}/{s['seeds']}"
+            rows.append([f"{g['gamma']:g}", f"{g['aspect_ratio_bed']:.2f}", str(len(g["seeds"])), LABEL[src],
+                         fmt(s["n_rolls"]["mean"], s["n_rolls"]["err"]),
+                         fmt(s["strongest_height_over_bed"]["mean"], s["strongest_height_over_bed"]["err"]),
+                         fmt(s["strongest_wall_distance_over_width"]["mean"], s["strongest_wall_distance_over_width"]["err"]),
+                         fmt(s["circulation"]["mean"], s["circulation"]["err"]),
+                         fmt(s["walls_down"]["mean"]), html.escape(fit), conv])
+    return rows
+
+
+def write_page(summary: dict, path: Path) -> None:
+    figures = "".join(f'<img src="{html.escape(n)}" alt="{html.escape(n)}">' for n in summary["figures"])
+    page = Template(TEMPLATE.read_text()).substitute(
+        n_records=summary["n_records"], n_groups=len(summary["groups"]),
+        sweeps=html.escape(", ".join(summary["sweeps"])),
+        verdicts=table(["claim", "measure", "DEM", "model A", "model B"], verdict_rows(summary["verdicts"])),
+        figures=figures or "<p>no series with two or more values yet</p>",
+        groups=table(["Γ", "bed AR", "seeds", "source", "rolls", "height/bed", "wall dist./width", "max|ψ|",
+                      "walls down", "fitted", "flags"], group_rows(summary["groups"])))
+    with atomic_path(path) as tmp:
+        tmp.write_text(page)

@@ -1,0 +1,104 @@
+"""The paper's claims and the campaign's questions, each answered for DEM, model A and model B.
+
+Every answer is a number with its seed-to-seed error bar and a reading of it; a claim holds for
+a source only when the effect exceeds twice its error bar (a "not resolved" answer is given
+otherwise, never a guess).
+"""
+from __future__ import annotations
+
+import math
+
+from compare.campaign.collect import SOURCES
+
+
+def _val(g, src, key):
+    m = g[src][key]
+    return m["mean"], (m["err"] if m["err"] is not None else math.nan)
+
+
+def _difference(a, b):
+    (va, ea), (vb, eb) = a, b
+    if va is None or vb is None:
+        return None, None
+    return vb - va, math.hypot(ea, eb) if math.isfinite(ea) and math.isfinite(eb) else math.nan
+
+
+def _reading(d, e, positive: str, negative: str) -> str:
+    if d is None:
+        return "no rolls to measure"
+    if not math.isfinite(e):
+        return "no error bar (one seed)"
+    if abs(d) <= 2 * e:
+        return "not resolved (|effect| ≤ 2σ)"
+    return positive if d > 0 else negative
+
+
+def surface_claim(groups: list[dict]) -> dict:
+    """Rolls move to the surface when the bed is twice as tall: height/bed at AR ≈ 2 minus AR ≈ 1."""
+    square = min(groups, key=lambda g: abs(g["aspect_ratio_bed"] - 1.0))
+    tall = min(groups, key=lambda g: abs(g["aspect_ratio_bed"] - 2.0))
+    row = {"claim": "rolls move to the surface when the bed is twice as tall (model B, paper)",
+           "measure": f"Δ(height of strongest roll / bed height), AR {square['aspect_ratio_bed']:.2f} → "
+                      f"{tall['aspect_ratio_bed']:.2f}"}
+    for src in SOURCES:
+        d, e = _difference(_val(square, src, "strongest_height_over_bed"), _val(tall, src, "strongest_height_over_bed"))
+        row[src] = {"value": d, "err": e, "reading": _reading(d, e, "moves up", "moves down")}
+    return row
+
+
+def wide_box_claim(groups: list[dict]) -> dict:
+    """In wide beds bulk rolls die and wall rolls survive: wall distance / width in the widest bed."""
+    wide = min(groups, key=lambda g: g["aspect_ratio_bed"])
+    row = {"claim": "in wide beds bulk rolls die, wall rolls survive (model B, paper)",
+           "measure": f"strongest roll's wall distance / width at AR {wide['aspect_ratio_bed']:.2f} (wall roll: < 0.15)"}
+    for src in SOURCES:
+        v, e = _val(wide, src, "strongest_wall_distance_over_width")
+        n, _ = _val(wide, src, "n_rolls")
+        if v is None:
+            reading = "no rolls"
+        elif math.isfinite(e) and v + 2 * e < 0.15:
+            reading = "wall rolls only"
+        elif math.isfinite(e) and v - 2 * e > 0.15:
+            reading = "bulk rolls present"
+        else:
+            reading = "not resolved"
+        row[src] = {"value": v, "err": e, "n_rolls": n, "reading": reading}
+    return row
+
+
+def sense_claim(groups: list[dict]) -> dict:
+    """Grains sink along the side walls (experiments: Knight et al. 1993, Ehrichs et al. 1995)."""
+    row = {"claim": "grains sink along both side walls (experiments)",
+           "measure": "side walls with significant downflow, of 2, averaged over every case and seed"}
+    for src in SOURCES:
+        vals = [g[src]["walls_down"]["mean"] for g in groups if g[src]["walls_down"]["mean"] is not None]
+        ups = [g[src]["walls_up"]["mean"] for g in groups if g[src]["walls_up"]["mean"] is not None]
+        v = sum(vals) / len(vals) if vals else None
+        u = sum(ups) / len(ups) if ups else None
+        reading = "no data" if v is None else ("down at the walls" if v > 1.5 else
+                                               "up at the walls" if (u or 0) > 1.5 else "mixed")
+        row[src] = {"value": v, "walls_up": u, "reading": reading}
+    return row
+
+
+def onset_claim(onset: dict | None) -> dict:
+    """Model A's supercritical onset at Γc = 1.12 (paper, T = R = 10) against the DEM's measured onset."""
+    row = {"claim": "convection sets in at Γc = 1.12 (model A, paper parameters)",
+           "measure": "DEM onset Γc from S = S0 + A(Γ − Γc)^β, bootstrap over seeds"}
+    if not onset or onset.get("status") != "ok":
+        row["dem"] = {"reading": (onset or {}).get("status", "no onset sweep")}
+    else:
+        reading = (f"sharp onset at Γc = {onset['gamma_c']:.2f} ± {onset.get('gamma_c_err', math.nan):.2f}"
+                   if onset["sharp_onset"] else "no evidence of a sharp onset (smooth law as good, ΔAIC ≤ 2)")
+        row["dem"] = {"value": onset.get("gamma_c"), "err": onset.get("gamma_c_err"), "beta": onset.get("beta"),
+                      "beta_err": onset.get("beta_err"), "reading": reading}
+    return row
+
+
+def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: dict | None) -> list[dict]:
+    rows = []
+    if len({round(g["aspect_ratio_bed"], 2) for g in aspect_groups}) >= 2:
+        rows += [surface_claim(aspect_groups), wide_box_claim(aspect_groups)]
+    rows.append(sense_claim(aspect_groups + onset_groups))
+    rows.append(onset_claim(onset))
+    return rows

@@ -1,0 +1,91 @@
+"""Campaign summaries: seeds grouped with error bars, the onset fit, verdicts, the page — on synthetic sweeps."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from compare.campaign.aggregate import mean_and_error
+from compare.campaign.cli import run_campaign
+from compare.campaign.onset import fit_onset
+
+CASE = """name = "{name}"
+[drive]
+gamma = {gamma}
+[box]
+width_mm = {width}
+height_mm = {lid}
+[fill]
+layers = {layers}
+[run]
+seed = {seed}
+"""
+
+
+def roll(x, z, sense, strength, width, bed):
+    return {"x": x, "z": z, "sense": sense, "strength": strength, "height_over_bed": z / bed,
+            "wall_distance_over_width": min(x, width - x) / width, "in_bed": True}
+
+
+def rolls(width, bed, height_frac, strength, walls="down"):
+    """A symmetric pair at the given height; ψ max |ψ| = strength."""
+    pair = [roll(0.25 * width, height_frac * bed, "cw", strength, width, bed),
+            roll(0.75 * width, height_frac * bed, "ccw", strength, width, bed)] if strength > 0 else []
+    flow = {k: {"direction": walls} for k in ("left_wall", "right_wall")} | {"middle": {"direction": "up"}}
+    return {"rolls": pair, "psi_max_abs": strength, "psi_err_median": 0.01, "flow": flow}
+
+
+def write_case(root, name, gamma, width, layers, seed, dem, a, b):
+    d = root / name
+    d.mkdir(parents=True)
+    (d / "case.toml").write_text(CASE.format(name=name, gamma=gamma, width=width, lid=1.5 * layers,
+                                             layers=layers, seed=seed))
+    (d / "compare.json").write_text(json.dumps({"rolls": {"dem": dem, "A": a, "B": b}, "fits": {}}))
+
+
+def test_mean_and_error_is_the_seed_standard_error():
+    m = mean_and_error([1.0, 2.0, 3.0, None])
+    assert m["n"] == 3 and m["mean"] == 2.0 and math.isclose(m["err"], 1 / math.sqrt(3))
+    assert mean_and_error([None])["mean"] is None
+
+
+def test_onset_fit_recovers_a_threshold_and_refuses_a_smooth_law():
+    rng = np.random.default_rng(3)
+    g = np.arange(1.0, 3.01, 0.25)
+    sharp = {x: list(0.05 + 2 * np.clip(x - 1.6, 0, None) ** 0.5 + 0.05 * rng.standard_normal(3)) for x in g}
+    r = fit_onset(sharp, n_boot=60)
+    assert r["sharp_onset"] and abs(r["gamma_c"] - 1.6) < 3 * r["gamma_c_err"] + 0.05
+    assert abs(r["beta"] - 0.5) < 3 * r["beta_err"] + 0.05
+    smooth = {x: list(0.05 + 0.3 * x + 0.05 * rng.standard_normal(3)) for x in g}
+    assert not fit_onset(smooth, n_boot=50)["sharp_onset"]
+
+
+def test_campaign_groups_seeds_and_answers_the_claims(tmp_path):
+    sweep = tmp_path / "sweep"
+    rng = np.random.default_rng(0)
+    for ar, width in ((0.5, 40.0), (1.0, 20.0), (2.0, 14.0)):
+        layers = ar * width
+        for seed in (1, 2, 3):
+            jit = 0.02 * rng.standard_normal()
+            # DEM: rolls stay at mid-height; model B: rolls rise with the aspect ratio; A: no rolls
+            write_case(sweep, f"ar{ar}_s{seed}", 3.0, width, layers, seed,
+                       rolls(width, layers, 0.5 + jit, 1.0), rolls(width, layers, 0.5, 0.0, walls="none"),
+                       rolls(width, layers, 0.3 + 0.3 * (ar - 0.5) + jit, 0.8, walls="up"))
+    (sweep / "unfinished").mkdir()
+    (sweep / "unfinished" / "case.toml").write_text(CASE.format(name="u", gamma=3.0, width=20.0, lid=30.0,
+                                                                layers=20, seed=9))
+    s = run_campaign([sweep], tmp_path / "out", n_boot=20)
+    assert s["n_records"] == 9 and len(s["groups"]) == 3
+    assert all(len(g["seeds"]) == 3 for g in s["groups"])
+    v = {row["claim"].split(" (")[0]: row for row in s["verdicts"]}
+    surface = v["rolls move to the surface when the bed is twice as tall"]
+    assert surface["B"]["reading"] == "moves up"
+    assert surface["dem"]["reading"].startswith("not resolved")
+    assert surface["A"]["reading"] == "no rolls to measure"
+    sense = v["grains sink along both side walls"]
+    assert sense["dem"]["reading"] == "down at the walls" and sense["B"]["reading"] == "up at the walls"
+    out = tmp_path / "out"
+    assert (out / "aspect.png").stat().st_size > 10_000
+    page = (out / "campaign.html").read_text()
+    assert "moves up" in page and "$" not in page
+    assert (out / "cases.csv").read_text().count("\n") == 10
