@@ -6,7 +6,7 @@ SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 PYTEST  := $(PY) -m pytest
 RUNDIR  ?= runs/default
 
-.PHONY: setup run test bench validate report clean
+.PHONY: setup run test bench validate report campaign clean
 
 setup: $(VENV)/.installed
 	@command -v liggghts >/dev/null 2>&1 || { \
@@ -40,6 +40,18 @@ bench:
 
 report:
 	$(VENV)/bin/granconv report $(RUNDIR)
+
+# The campaign (docs/results/README.md): aspect ratio and onset sweeps, resumable — rerun the same
+# command after an interruption; up-to-date stages are skipped. Summaries go to docs/results/.
+CAMPAIGN ?= runs/campaign
+campaign:
+	@status=0; \
+	$(VENV)/bin/granconv sweep studies/campaign/aspect.toml --out $(CAMPAIGN)/aspect || status=$$?; \
+	$(VENV)/bin/granconv sweep studies/campaign/onset.toml --out $(CAMPAIGN)/onset || status=$$?; \
+	$(VENV)/bin/granconv sweep studies/cg_crosscheck/sweep.toml --out $(CAMPAIGN)/cg_crosscheck || status=$$?; \
+	$(PY) studies/cg_crosscheck/crosscheck.py $(CAMPAIGN)/cg_crosscheck --out docs/results/cg_crosscheck || status=$$?; \
+	$(VENV)/bin/granconv campaign $(CAMPAIGN)/aspect $(CAMPAIGN)/onset --out docs/results/campaign || status=$$?; \
+	exit $$status
 
 clean:
 	rm -rf build *.egg-info .pytest_cache
