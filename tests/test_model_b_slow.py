@@ -1,5 +1,7 @@
-"""Slow model-B checks (`make validate`): finer manufactured-solution grids, stiff τ, the aspect study (cheap)."""
+"""Slow model-B checks (`make validate`): finer manufactured-solution grids, stiff τ, the aspect-ratio sweep (cheap)."""
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from continuum.api import apply_overrides
 from continuum.models import get_model
 from continuum.verification import mms_b as mms
 
-from .conftest import EXAMPLES
+from .conftest import EXAMPLES, ROOT, run_cli
 
 pytestmark = pytest.mark.slow
 
@@ -41,20 +43,29 @@ def test_mms_stiff_relaxation():
     assert np.all(np.array(e_im[-1]) < 2 * np.array(e_ex[-1]))
 
 
-def test_aspect_study_cheap(tmp_path):
-    """The aspect-ratio study end to end on coarse grids and few cycles: runs, measures, draws."""
-    from studies.aspect_ratio.aspect_study import main
-    out = tmp_path / "aspect"
-    assert main(["--quick", "--out", str(out), "--figures", str(tmp_path / "fig")]) == 0
-    res = json.loads((out / "results.json").read_text())
-    runs = [r for r in res["runs"] if "metrics" in r]
-    assert len(runs) == len(res["runs"])
-    for r in runs:
+def test_aspect_sweep_cheap(tmp_path):
+    """The aspect-ratio study's cheap sweep (studies/aspect_ratio/quick.toml) run by `granconv sweep`, then
+    its figure script, both as a user runs them: solves, measures with the one roll finder, draws, and a
+    second sweep finds every solution up to date."""
+    sweep, out, fig = ROOT / "studies" / "aspect_ratio" / "quick.toml", tmp_path / "aspect", tmp_path / "fig"
+    proc = run_cli("sweep", sweep, "--out", out, "--workers", "2", timeout=1800)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    figures = subprocess.run([sys.executable, "-m", "studies.aspect_ratio.figures", "--runs", str(out),
+                              "--out", str(fig)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert figures.returncode == 0, figures.stderr
+    res = json.loads((fig / "aspect_results.json").read_text())["runs"]
+    assert len(res) == 10 and {r["model"] for r in res} == {"A", "B"}
+    assert {r["study"] for r in res} == {"vertical", "horizontal", "grid", "cycles"}
+    for r in res:
         m = r["metrics"]
-        assert m["circulation"] > 0 and m["n_rolls"] >= 2
+        assert m["circulation"] > 0 and m["n_rolls"] >= 2, (r["name"], m["n_rolls"])
         assert r["mass_drift_max"] < 1e-12
         # rolls come in mirror pairs of opposite sense in these left-right symmetric boxes
-        assert m["n_ccw"] >= 1 and m["n_cw"] >= 1
-    assert (tmp_path / "fig" / "aspect_vertical.png").stat().st_size > 10000
-    # a second call reuses the stored solutions (skip if up to date)
-    assert main(["--quick", "--out", str(out)]) == 0
+        assert m["n_ccw"] >= 1 and m["n_cw"] >= 1, r["name"]
+    assert (fig / "aspect_vertical.png").stat().st_size > 10000
+    assert "### Vertical aspect ratio" in (fig / "aspect_tables.md").read_text()
+    again = run_cli("sweep", sweep, "--out", out, "--workers", "1", timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    state = json.loads((out / "sweep_state.json").read_text())
+    statuses = [st["status"] for case in state["cases"].values() for st in case.values()]
+    assert statuses and set(statuses) == {"up-to-date"}, statuses

@@ -1,6 +1,6 @@
-"""Figures for docs/coarse_graining.md, computed from synthetic particles (run from the repo root):
+"""Figures for docs/coarse_graining.md, computed from synthetic particles, written into OUT_DIR only:
 
-    python -m studies.coarse_graining.figures docs/figures
+    python -m studies.coarse_graining.figures OUT_DIR
 
 cg_walls.png       φ next to a wall: mirror images vs a truncated kernel without images
 cg_width_scan.png  particle-scale noise and smoothing error against the kernel width
@@ -224,7 +224,11 @@ def main(argv=None) -> int:
     if argv and argv[0] == "dem":  # python -m studies.coarse_graining.figures dem FIELDS.h5 OUT.png [TITLE]
         print(dem_rolls(Path(argv[1]), Path(argv[2]), argv[3] if len(argv) > 3 else ""))
         return 0
-    out = Path((argv or ["docs/figures"])[0])
+    if len(argv) != 1:
+        print("usage: python -m studies.coarse_graining.figures OUT_DIR  |  ... dem FIELDS.h5 OUT.png [TITLE]",
+              file=sys.stderr)
+        return 2
+    out = Path(argv[0])
     out.mkdir(parents=True, exist_ok=True)
     print("walls: mass lost without images", walls(out / "cg_walls.png"))
     for r in width_scan(out / "cg_width_scan.png"):

@@ -1,13 +1,13 @@
 """Cross-check of the 1D base state against the 2D solver's horizontally uniform column (slow).
 
-    python -m studies.model_a_stability.base_vs_column [--nz2d 128 --cycles 12]
+    python -m studies.model_a_stability.base_vs_column --out OUT.json [--nz2d 128 --cycles 12]
 
 Two independent schemes for the same bouncing state at Gamma = 1.2, T = R = 10, H = 10: this
 package's staggered centred FV + RK4 (`continuum.floquet.base_state`, periodic by Newton) and the 2D solver's
 MUSCL/Rusanov + SSP-RK3 run as a periodic-x column (`continuum.api.solve_case`, x_boundary =
 periodic, nx = 1) for `cycles` cycles. Both are averaged over the same 16 phase bins; the script
-prints the relative L1 difference of the phase-binned density and records it in
-docs/figures/stability_base_vs_column.json.
+prints the relative L1 difference of the phase-binned density and records it in --out
+(docs/figures/stability_base_vs_column.json holds the last run).
 """
 from __future__ import annotations
 
@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from granconv.artifacts import atomic_path
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nz2d", type=int, default=128)
     ap.add_argument("--nz1d", type=int, default=400)
     ap.add_argument("--cycles", type=int, default=12)
-    ap.add_argument("--out", default="docs/figures/stability_base_vs_column.json")
+    ap.add_argument("--out", required=True, help="results JSON, e.g. docs/figures/stability_base_vs_column.json")
     a = ap.parse_args()
     from granconv.case import load_case
     from continuum.api import solve_case
@@ -50,7 +52,8 @@ def main():
     res = {"nz2d": a.nz2d, "nz1d": a.nz1d, "cycles": a.cycles, "phase_bins": nph,
            "relative_L1_difference": diff, "peak_rho_over_mean_1d_2d": peak,
            "solved_as": sol.params.get("solved_as"), "wall_s_2d": sol.stats.get("wall_s")}
-    Path(a.out).write_text(json.dumps(res, indent=1))
+    with atomic_path(a.out) as tmp:
+        tmp.write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
 
 

@@ -1,5 +1,8 @@
 """Figures of docs/model_a_stability.md from the study results (stability_study.json, base-state npz,
-stability_roll_onset.json).  python -m studies.model_a_stability.figures [--dir docs/figures]"""
+stability_roll_onset.json in --data) into --out.
+
+    python -m studies.model_a_stability.figures --data docs/figures --out docs/figures
+"""
 from __future__ import annotations
 
 import argparse
@@ -153,14 +156,16 @@ def fig_roll(dir_, out):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dir", default="docs/figures")
+    ap.add_argument("--data", required=True, help="directory holding the study's JSON and npz results")
+    ap.add_argument("--out", required=True, help="directory for the figures")
     a = ap.parse_args()
-    dir_ = Path(a.dir)
-    d = json.loads((dir_ / "stability_study.json").read_text())
+    data, out = Path(a.data), Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    d = json.loads((data / "stability_study.json").read_text())
     for f in (fig_sigma_q, fig_sigma_max, fig_direct, fig_variants):
-        f(d, dir_)
-    fig_base(dir_, dir_)
-    fig_roll(dir_, dir_)
+        f(d, out)
+    fig_base(data, out)
+    fig_roll(data, out)
 
 
 if __name__ == "__main__":

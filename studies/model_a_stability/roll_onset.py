@@ -1,13 +1,13 @@
 """2D cross-check of the Floquet analysis (slow; not a test): roll amplitude vs Gamma in the full solver.
 
-    python -m studies.model_a_stability.roll_onset [--nx 24 --nz 32 --cycles 30] [--gammas 1.0,1.1,...]
+    python -m studies.model_a_stability.roll_onset --out OUT.json [--nx 24 --nz 32 --cycles 30] [--gammas 1.0,1.1,...]
 
 For each Gamma it runs the 2D model A solver (`continuum.api.solve_case`) on the paper's reference
 case (T = R = 10, square L = 10 box, no-slip walls, rigid lid) from a seeded density perturbation,
 and records the amplitude of the cycle-averaged circulation (max |psi| of the mean mass flux,
 `continuum.api.circulation`) and the horizontal non-uniformity. A supercritical onset would show as
 circulation ~ sqrt(Gamma - Gamma_c) above a small side-wall-driven background.
-Results: docs/figures/stability_roll_onset.json.
+Results: --out (docs/figures/stability_roll_onset.json holds the last run).
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import json
 import time
 from pathlib import Path
 
+from granconv.artifacts import atomic_path
 from granconv.case import load_case
 
 
@@ -28,7 +29,7 @@ def main():
     ap.add_argument("--average-cycles", type=int, default=10)
     ap.add_argument("--gammas", default="1.0,1.1,1.2,1.3,1.5")
     ap.add_argument("--perturbation", type=float, default=0.01)
-    ap.add_argument("--out", default="docs/figures/stability_roll_onset.json")
+    ap.add_argument("--out", required=True, help="results JSON, e.g. docs/figures/stability_roll_onset.json")
     a = ap.parse_args()
     from continuum.api import solve_case, circulation
 
@@ -46,7 +47,8 @@ def main():
         runs[str(g)] = {"circulation": circulation(sol), "nonuniformity_max": float(sol.stats["nonuniformity_max"]),
                         "mass_drift_max": float(sol.stats["mass_drift_max"]), "wall_s": time.perf_counter() - t0,
                         "steps": int(sol.stats["steps"])}
-        out.write_text(json.dumps(data, indent=1))
+        with atomic_path(out) as tmp:
+            tmp.write_text(json.dumps(data, indent=1))
         print(f"Gamma = {g}: circulation {runs[str(g)]['circulation']:.4g} ({runs[str(g)]['wall_s']:.0f} s)", flush=True)
 
 

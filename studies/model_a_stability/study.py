@@ -1,6 +1,6 @@
 """Model A stability study (slow; not a test): every number and figure of docs/model_a_stability.md.
 
-    python -m studies.model_a_stability.study [--out docs/figures/stability_study.json] [--only S1,S3]
+    python -m studies.model_a_stability.study --out OUT/stability_study.json [--only base,curves]
 
 Stages (results appended to the JSON after each item, so a partial run is usable):
   base   periodic base state at Gamma = 1.2 (nz = 400), 64 phases, for the space-time figure
@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from granconv.artifacts import atomic_path
+
 from continuum.floquet.base_state import ModelA, base_state, min_cells
 from continuum.floquet.monodromy import scan_q, max_sigma, direct_growth, floquet
 
@@ -30,9 +32,8 @@ Q_CONV = [0.05, 0.4, 0.6, 1.0]
 
 
 def _save(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=float))
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1, default=float))
 
 
 def stage_base(data):
@@ -155,7 +156,7 @@ STAGES = {"base": stage_base, "curves": stage_curves, "conv": stage_conv, "gmax"
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="docs/figures/stability_study.json")
+    ap.add_argument("--out", required=True, help="results JSON (the base-state npz goes beside it)")
     ap.add_argument("--only", default=",".join(STAGES))
     a = ap.parse_args()
     path = Path(a.out)

@@ -1,6 +1,6 @@
 """Verification figures for model B: manufactured-solution convergence and a locking run.
 
-    python -m studies.model_b.figures --out docs/figures
+    python -m studies.model_b.figures --out OUT
 
 model_b_mms.png      L1 errors of ρ, vx, vz vs grid for τ = 0.5 and τ = 0.05, both integrators;
 model_b_locking.png  phase-resolved row-mean density of a dense bed driven hard (ρ passes ρc).
@@ -52,7 +52,7 @@ def locking_run(nx=32, nz=32, cycles=4):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m studies.model_b.figures")
-    p.add_argument("--out", default="docs/figures")
+    p.add_argument("--out", required=True, help="directory for the figures")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
