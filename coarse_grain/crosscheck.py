@@ -4,10 +4,12 @@ Both sides are reduced to the same quantity before they are compared: per phase 
 Favre (mass-weighted) mean over the cycles the coarse-graining used, averaged over each
 LIGGGHTS cell's x–z footprint. The coarse-grained side averages its cells' jx, jz, ρ over the
 footprint (overlap-weighted) and divides; the LIGGGHTS side weights each frame's cell velocity
-by its volume fraction. Only cells inside the bed are judged: footprint inside the box (LIGGGHTS's
-cells are not aligned with the walls, so cells cut by a wall are wrong on its side; `margin`
-keeps a further distance) and a mean solid fraction above `min_phi` (the bed, not the dilute
-spray above it). Each difference is stated in units of the combined standard error of
+by its volume fraction. LIGGGHTS bins grains by centre into cells laid over the whole domain,
+not aligned with the walls; since no centre comes within a radius of a wall, a cell ending
+within a radius of a wall (or beyond it) stands for the strip up to the wall, and its footprint
+is snapped to the wall (`effective_footprint`). Only cells with at least half their width in the
+box, and a mean solid fraction above `min_phi` (the bed, not the dilute spray above it), are
+judged; `margin` keeps a further distance from the walls. Each difference is stated in units of the combined standard error of
 the two cycle means (cycle-to-cycle scatter; the two estimates come from the same grains, so
 this error bar is conservative for their difference).
 """
@@ -68,14 +70,30 @@ def euler_phase_means(particles, cycles: tuple[int, int], n_bins: int) -> dict:
     return {"per_cycle": per_cycle, "x": xc, "z": zc, "dx": float(size[0]), "dz": float(size[2])}
 
 
-def interior_cells(eu: dict, width: float, height: float, margin: float) -> list[tuple[int, int]]:
-    """(iz, ix) of LIGGGHTS cells whose footprint lies inside the box, `margin` from every wall."""
-    out = []
+def effective_footprint(lo: float, hi: float, wall_hi: float, r: float) -> tuple[float, float] | None:
+    """The part of [lo, hi] that a grain-centre bin stands for, or None if it holds (almost) no centres.
+
+    No grain centre comes closer than a radius r to a wall, so a LIGGGHTS cell that ends within r
+    of a wall (or beyond it) holds the grains of the whole strip up to that wall: its footprint is
+    snapped to the wall. Cells with less than half their width inside [r, wall − r] are dropped.
+    """
+    inside = min(hi, wall_hi - r) - max(lo, r)
+    if inside < 0.5 * (hi - lo):
+        return None
+    a = 0.0 if lo <= r else lo
+    b = wall_hi if hi >= wall_hi - r else hi
+    return a, b
+
+
+def interior_cells(eu: dict, width: float, height: float, radius: float, margin: float = 0.0) -> dict:
+    """(iz, ix) → effective x–z footprint (x0, x1, z0, z1) of the LIGGGHTS cells inside the box."""
+    out = {}
     for iz, z in enumerate(eu["z"]):
+        fz = effective_footprint(z - eu["dz"] / 2, z + eu["dz"] / 2, height, radius)
         for ix, x in enumerate(eu["x"]):
-            if (x - eu["dx"] / 2 >= margin and x + eu["dx"] / 2 <= width - margin
-                    and z - eu["dz"] / 2 >= margin and z + eu["dz"] / 2 <= height - margin):
-                out.append((iz, ix))
+            fx = effective_footprint(x - eu["dx"] / 2, x + eu["dx"] / 2, width, radius)
+            if fx and fz and min(fx[0], width - fx[1], fz[0]) >= margin:
+                out[(iz, ix)] = (*fx, *fz)
     return out
 
 
@@ -90,16 +108,14 @@ def _liggghts_favre(pc: dict, num: str, axis=0) -> tuple[np.ndarray, np.ndarray]
     return v, se
 
 
-def _cg_footprints(fs, eu: dict, cells, names) -> dict:
+def _cg_footprints(fs, cells: dict, names) -> dict:
     """Footprint averages of the coarse-grained phase (and cycle-mean) fields for every judged cell."""
     out = {}
     for group in ("phase", "cycle_mean"):
         src = fs.groups[group]
         for name in names:
             vals, errs = [], []
-            for iz, ix in cells:
-                box = (eu["x"][ix] - eu["dx"] / 2, eu["x"][ix] + eu["dx"] / 2,
-                       eu["z"][iz] - eu["dz"] / 2, eu["z"][iz] + eu["dz"] / 2)
+            for box in cells.values():
                 vals.append(footprint_average(src[name], fs.grid, box))
                 errs.append(footprint_average(src[name + "_stderr"], fs.grid, box))
             out[(group, name)] = (np.stack(vals, -1), np.stack(errs, -1))
@@ -129,28 +145,44 @@ def crosscheck(particles, fields, *, min_phi: float = MIN_PHI, margin: float = 0
     cycles = (int(a["cycles_used_first"]), int(a["cycles_used_last"]))
     n_bins = len(fs.get("phase", "phase"))
     eu = euler_phase_means(particles, cycles, n_bins)
-    cells = interior_cells(eu, fs.grid.width, fs.grid.height, margin)
+    radius = 0.55 * float(a["grain_diameter"])    # the largest grains of a ±10 % spread
+    cells = interior_cells(eu, fs.grid.width, fs.grid.height, radius, margin)
     pc = eu["per_cycle"]
     phi_mean = pc["phi"].mean((0, 1))
-    cells = [c for c in cells if phi_mean[c] >= min_phi]
+    cells = {c: box for c, box in cells.items() if phi_mean[c] >= min_phi}
     if not cells:
         raise InputError(f"fields {fields}: no LIGGGHTS euler cell lies inside the bed, {margin:.3g} from the "
                          f"walls with solid fraction >= {min_phi}; allowed: a bed several cells wide and deep")
-    iz, ix = np.array(cells).T
-    cg = _cg_footprints(fs, eu, cells, ("rho", "jx", "jz"))
+    iz, ix = np.array(list(cells)).T
+    cg = _cg_footprints(fs, cells, ("rho", "jx", "jz"))
     result = {"cells": len(cells), "cycles": list(cycles), "phase_bins": n_bins,
               "cell_size": [eu["dx"], eu["dz"]], "margin": margin, "min_phi": min_phi}
+    at_wall = np.array([box[0] == 0 or box[1] == fs.grid.width or box[2] == 0 for box in cells.values()])
+    result["cells_at_a_wall"] = int(at_wall.sum())
+    # a snapped cell's grains are spread over its effective footprint, not LIGGGHTS's cell volume
+    area = np.array([(b[1] - b[0]) * (b[3] - b[2]) for b in cells.values()])
+    scale = eu["dx"] * eu["dz"] / area
+    for subset, keep in (("", np.ones_like(at_wall)), ("interior:", ~at_wall), ("wall:", at_wall)):
+        if keep.any():
+            result.update({subset + k: v for k, v in _judge(pc, cg, iz[keep], ix[keep], keep, scale[keep]).items()})
+    return result
+
+
+def _judge(pc: dict, cg: dict, iz, ix, keep, scale) -> dict:
+    """Agreement of ρ, vx, vz per phase bin and in the cycle mean, for the cells selected by `keep`."""
+    out = {}
     for group in ("phase", "cycle_mean"):
         lg = pc if group == "phase" else {k: v.mean(1, keepdims=True) for k, v in pc.items()}
-        rho, rho_e = cg[(group, "rho")]
+        rho, rho_e = (a[..., keep] for a in cg[(group, "rho")])
         sel = (slice(None), slice(None), iz, ix)
         phi = lg["phi"][sel]
-        result[f"{group}/rho"] = _agreement(rho, rho_e, phi.mean(0), phi.std(0, ddof=1) / math.sqrt(len(phi)))
+        phi_fp = phi * scale
+        out[f"{group}/rho"] = _agreement(rho, rho_e, phi_fp.mean(0), phi_fp.std(0, ddof=1) / math.sqrt(len(phi)))
         for comp in ("x", "z"):
-            j, j_e = cg[(group, "j" + comp)]
+            j, j_e = (a[..., keep] for a in cg[(group, "j" + comp)])
             v_cg, v_cg_err = j / rho, j_e / rho
             v_lg, v_lg_err = _liggghts_favre({"phi": phi, "j": lg["j" + comp][sel]}, "j")
             if group == "cycle_mean":
                 v_cg, v_cg_err = v_cg[None], v_cg_err[None]
-            result[f"{group}/v{comp}"] = _agreement(v_cg, v_cg_err, v_lg, v_lg_err)
-    return result
+            out[f"{group}/v{comp}"] = _agreement(v_cg, v_cg_err, v_lg, v_lg_err)
+    return out

@@ -51,3 +51,12 @@ def test_euler_check_is_refused_in_the_lab_frame(tmp_path):
     proc = run_cli("dem", case, "--out", tmp_path / "o")
     assert_one_line_error(proc, "run.euler_check", "box")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_cell_ending_within_a_radius_of_a_wall_stands_for_the_strip_up_to_it():
+    from coarse_grain.crosscheck import effective_footprint
+
+    assert effective_footprint(0.6, 9.6, 55.0, 1.3) == (0.0, 9.6)      # snapped to the left wall
+    assert effective_footprint(46.0, 54.5, 55.0, 1.3) == (46.0, 55.0)  # ... and to the right wall
+    assert effective_footprint(-8.4, 0.6, 55.0, 1.3) is None           # holds no grain centre
+    assert effective_footprint(10.0, 19.0, 55.0, 1.3) == (10.0, 19.0)

@@ -33,11 +33,11 @@ def profile_figure(case: Path, out: Path) -> None:
     cycles = (int(a["cycles_used_first"]), int(a["cycles_used_last"]))
     phase = fs.get("phase", "phase")
     eu = euler_phase_means(case / "particles.h5", cycles, len(phase))
-    cells = interior_cells(eu, fs.grid.width, fs.grid.height, 0.0)
-    ix = sorted({c[1] for c in cells})[len({c[1] for c in cells}) // 2]
+    cells = interior_cells(eu, fs.grid.width, fs.grid.height, 0.55 * float(a["grain_diameter"]))
     phi = eu["per_cycle"]["phi"].mean((0, 1))
-    iz = int(np.argmax(np.where(np.isin(np.arange(len(eu["z"])), [c[0] for c in cells if c[1] == ix]), phi[:, ix], -1)))
-    box = (eu["x"][ix] - eu["dx"] / 2, eu["x"][ix] + eu["dx"] / 2, eu["z"][iz] - eu["dz"] / 2, eu["z"][iz] + eu["dz"] / 2)
+    centre = min(cells, key=lambda c: (abs(eu["x"][c[1]] - fs.grid.width / 2), -phi[c]))
+    iz, ix = centre
+    box = cells[centre]
     pc = eu["per_cycle"]
     n = pc["phi"].shape[0]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
