@@ -49,55 +49,134 @@ def _best(f, reps=5, inner=None):
     return best
 
 
-def memory_bandwidth() -> float:
-    """Copy bandwidth (bytes read + written per second) of a 64 MB numpy copy."""
-    a = np.random.rand(8 * 1024 * 1024)
-    b = np.empty_like(a)
-    t = _best(lambda: np.copyto(b, a), reps=7, inner=3)
-    return 2 * a.nbytes / t
+def load_average() -> str:
+    """The 1, 5, 15 min load averages (the machine is shared: every speed is read with them)."""
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
-def kernel_speeds(case, bw, rounds=4):
-    """RHS evaluations (hyperbolic + viscous) per second: numba vs numpy vs bandwidth bound.
+def triad_bandwidth(n=50_000_000) -> float:
+    """Single-core streaming bandwidth (bytes/s) of a numba triad c = a + s·b (3 × 8 B per element)."""
+    import numba
 
-    The two backends are timed alternately, `rounds` times, keeping each one's best, so a
-    burst of load from other jobs on the shared machine does not land on one side only.
-    """
+    @numba.njit(cache=False)
+    def triad(a, b, c, s):
+        for i in range(a.size):
+            c[i] = a[i] + s * b[i]
+
+    a, b = np.random.rand(n), np.random.rand(n)
+    c = np.empty_like(a)
+    t = _best(lambda: triad(a, b, c, 3.0), reps=7, inner=1)
+    return 24.0 * n / t
+
+
+def _tmin(f, reps):
+    """Least wall time of `reps` single calls (the least disturbed call on a shared machine)."""
+    f()
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _moving_state(m, grid, case):
+    U = initial_state(m, grid, float(case["derived"]["mean_density"]), 0.05)
+    U[1] += 0.1 * U[0] * np.sin(np.linspace(0, 6, grid.nx))[None, :]
+    U[2] += 0.05 * U[0]
+    return U
+
+
+STAGE_VARIANTS = (("fused", "numba", 1), ("fused 2 cores", "numba", 2), ("operators (old path)", "numba-ops", 1),
+                  ("numpy reference", "numpy", 1))
+
+
+def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
+    """One SSP-RK3 stage (fluxes + viscous + RK combination), cell-stages/s, all variants interleaved."""
     rows = []
-    for n in (64, 256, 512):
+    for n in sizes:
+        m = get_model(model, case)
+        grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
+        U = _moving_state(m, grid, case)
+        out = np.empty_like(U)
         calls = {}
-        for backend in ("numba", "numpy"):
-            m = get_model("A", case)
-            grid = Grid(10.0, 10.0, n, n)
-            sch = Scheme(m, grid, backend=backend)
-            U = initial_state(m, grid, 0.36, 0.05)
-            U[1] += 0.1 * U[0] * np.sin(np.linspace(0, 6, n))[None, :]
-            out = np.zeros_like(U)
-            calls[backend] = (lambda sch=sch, U=U, out=out: sch.rhs(U, 1.0, out, True))
-        best = {b: math.inf for b in calls}
+        for label, backend, threads in STAGE_VARIANTS:
+            sch = Scheme(m, grid, backend=backend, threads=threads)
+            calls[label] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
+        best = {k: math.inf for k in calls}
         for _ in range(rounds):
-            for b, f in calls.items():
-                best[b] = min(best[b], _best(f, reps=2))
-        sp = {b: n * n / t for b, t in best.items()}
-        # minimal traffic of one RHS: read U (3 doubles) + write dU/dt (3 doubles) per cell
-        bound = bw / 48.0
-        rows.append({"n": n, "cells": n * n, "numba_cell_updates_per_s": sp["numba"],
-                     "numpy_cell_updates_per_s": sp["numpy"], "bandwidth_bound_cell_updates_per_s": bound,
-                     "numba_over_numpy": sp["numba"] / sp["numpy"], "bound_over_numba": bound / sp["numba"]})
+            for k, f in calls.items():
+                best[k] = min(best[k], _tmin(f, reps if "numpy" not in k else max(5, reps // 10)))
+        sp = {k: n * n / t for k, t in best.items()}
+        rows.append({"model": model, "n": n, "cell_stages_per_s": sp,
+                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
+                     "fused_over_numpy": sp["fused"] / sp["numpy reference"],
+                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
     return rows
 
 
-def step_speeds(case):
-    """Whole time steps (cells × steps per second) for both integrators and backends, 64²."""
+def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
+    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved."""
     rows = []
-    for integ in ("explicit", "imex"):
-        for backend in ("numba", "numpy"):
-            sol = solve_case(case, "A", nx=64, nz=64, cycles=1, average_cycles=1, integrator=integ,
-                             backend=backend, overrides={"continuum.phase_bins": 8})
-            s = sol.stats
-            rows.append({"integrator": integ, "backend": backend, "steps": s["steps"], "wall_s": s["wall_s"],
-                         "cell_steps_per_s": s["cell_updates"] / s["wall_s"]})
+    for n in sizes:
+        m = get_model(model, case)
+        grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
+        U = _moving_state(m, grid, case)
+        calls = {}
+        for label, backend, threads in STAGE_VARIANTS[:3]:
+            sch = Scheme(m, grid, backend=backend, threads=threads)
+            st = make_integrator("explicit", sch)
+            dt = 0.5 * st.dt_allowed(sch.scan(U)[0])
+            calls[label] = (lambda sch=sch, st=st, dt=dt: sch.scan(st.step(U, 1.0, dt)))
+        best = {k: math.inf for k in calls}
+        for _ in range(rounds):
+            for k, f in calls.items():
+                best[k] = min(best[k], _tmin(f, max(3, reps * 128 * 128 // (n * n))))
+        sp = {k: n * n / t for k, t in best.items()}
+        rows.append({"model": model, "n": n, "cell_steps_per_s": sp,
+                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
+                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
     return rows
+
+
+STARTUP = r"""
+import sys, time
+t0 = time.perf_counter()
+from granconv.case import load_case
+from continuum.api import build
+from continuum.fv.initial import initial_state
+t1 = time.perf_counter()
+case = load_case(sys.argv[1])
+m, grid, scheme, stepper = build(case, sys.argv[2], nx=32, nz=32, integrator="explicit")
+U = initial_state(m, grid, float(case["derived"]["mean_density"]))
+t2 = time.perf_counter()
+rate = scheme.scan(U)[0]
+U = stepper.step(U, 0.0, stepper.dt_allowed(rate))
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def startup(model="A", repeats=3):
+    """A new process: imports, case + model + grid + initial state, first step (kernels from the disk cache)."""
+    import subprocess
+    import sys
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    best = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r0 = os.times()
+        res = subprocess.run([sys.executable, "-c", STARTUP, str(REF), model], env=env, capture_output=True,
+                             text=True, check=True)
+        r1 = os.times()
+        wall = time.perf_counter() - t0
+        imp, setup, first = map(float, res.stdout.split())
+        row = {"process_wall_s": wall, "process_cpu_s": (r1.children_user - r0.children_user)
+               + (r1.children_system - r0.children_system), "imports_s": imp, "setup_s": setup,
+               "first_step_s": first}
+        if best is None or row["process_cpu_s"] < best["process_cpu_s"]:
+            best = row
+    return best
 
 
 def speed_accuracy(case):
@@ -241,24 +320,61 @@ def plot_stability_map(rows, path):
     plt.close(fig)
 
 
+def roofline(stage_rows, bw):
+    """Fraction of the streaming roofline: a fused stage moves ≥ 72 B per cell (read Us, U0; write out)."""
+    bound = bw / 72.0
+    return [{"model": r["model"], "n": r["n"], "roofline_cell_stages_per_s": bound,
+             "fused_fraction_of_roofline": r["cell_stages_per_s"]["fused"] / bound} for r in stage_rows]
+
+
+def print_side_by_side(res):
+    print(f"\nload average {res['machine']['load_before']} -> {res['machine']['load_after']}, "
+          f"triad {res['machine']['triad_GB_s']:.2f} GB/s")
+    for r in res["stages"]:
+        sp = r["cell_stages_per_s"]
+        print(f"  stage {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
+              + f" | fused/old {r['fused_over_old']:.2f}x, fused/numpy {r['fused_over_numpy']:.1f}x, "
+              f"2 cores/1 {r['two_cores_over_one']:.2f}x")
+    for r in res["roofline"]:
+        print(f"  roofline {r['model']} {r['n']}²: fused at {100 * r['fused_fraction_of_roofline']:.0f} % of "
+              f"{r['roofline_cell_stages_per_s']:.3g} cell-stages/s")
+    for r in res["steps"]:
+        sp = r["cell_steps_per_s"]
+        print(f"  explicit step {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
+              + f" | fused/old {r['fused_over_old']:.2f}x, 2 cores/1 {r['two_cores_over_one']:.2f}x")
+    for k, v in res["startup"].items():
+        print(f"  start-up {k}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
+
+
+def speed_side_by_side(case):
+    """Everything speed, in one interleaved run: stages, steps, 2 cores, roofline, start-up."""
+    machine = {"cpu_count": os.cpu_count(), "load_before": load_average()}
+    bw = triad_bandwidth()
+    machine["triad_GB_s"] = bw / 1e9
+    stages = stage_speeds(case, "A") + stage_speeds(case, "B")
+    steps = step_speeds(case, "A") + step_speeds(case, "B", sizes=(128, 256))
+    start = {"A": startup("A"), "B": startup("B")}
+    machine["load_after"] = load_average()
+    res = {"machine": machine, "stages": stages, "roofline": roofline(stages, bw), "steps": steps,
+           "startup": start}
+    print_side_by_side(res)
+    return res
+
+
 def test_bench_continuum():
     case = load_case(REF)
     t0 = time.perf_counter()
-    bw = memory_bandwidth()
-    kern = kernel_speeds(case, bw)
-    steps = step_speeds(case)
+    res = speed_side_by_side(case)
     sa, sa_ref = speed_accuracy(case)
     smap = stability_map(case)
-    res = {"machine": {"cpu_count": os.cpu_count(), "copy_bandwidth_GB_s": bw / 1e9,
-                       "note": "2 cores shared with other jobs; best-of-N timings"},
-           "kernel": kern, "steps_64": steps, "speed_accuracy": sa, "speed_accuracy_ref": sa_ref,
-           "stability_map": smap, "bench_wall_s": time.perf_counter() - t0}
+    res.update({"speed_accuracy": sa, "speed_accuracy_ref": sa_ref, "stability_map": smap,
+                "bench_wall_s": time.perf_counter() - t0})
     OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
     OUT_JSON.write_text(json.dumps(res, indent=2) + "\n")
     FIG.mkdir(parents=True, exist_ok=True)
     plot_speed_accuracy(sa, FIG / "continuum_speed_accuracy.png")
     plot_stability_map(smap, FIG / "continuum_stability_map.png")
-    print(json.dumps({"bandwidth_GB_s": bw / 1e9, "kernel": kern, "steps_64": steps}, indent=1))
+    print_side_by_side(res)
     for r in sa:
         print(r)
     for r in smap:

@@ -6,6 +6,14 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from granconv.fields import Grid
+
+from continuum.fv.scheme import Scheme
+from continuum.verification.mms import mms_case
+
 ROOT = Path(__file__).resolve().parent.parent
 
 PROBE = textwrap.dedent("""
@@ -63,3 +71,39 @@ def test_a_changed_law_recompiles(tmp_path):
     again = _probe(tmp_path)
     assert again["misses"] == 1 and again["hits"] == 1, again
     assert abs(again["c"]["new_law"] - (4 * 2.0 * 0.5) ** 0.5) < 1e-14
+
+
+@pytest.mark.parametrize("periodic,nx,nz", [(False, 7, 5), (False, 16, 13), (True, 9, 6), (True, 1, 9)])
+@pytest.mark.parametrize("chi", [0.0, 0.7])
+def test_fused_stage_equals_the_numpy_reference(periodic, nx, nz, chi):
+    """One RK stage (fluxes, walls/periodic, body force, viscous incl. χ, source): fused = ops = numpy to round-off."""
+    model, _, _ = mms_case(chi=chi)
+    grid = Grid(2.0, 1.0, nx, nz)
+    rng = np.random.default_rng(nx * nz)
+    Us = np.stack([1 + 0.3 * rng.random((nz, nx)), rng.normal(size=(nz, nx)), rng.normal(size=(nz, nx))])
+    U0 = Us + 0.1 * rng.normal(size=Us.shape)
+    S = rng.normal(size=Us.shape)
+    outs = {}
+    for backend, threads in (("numpy", 1), ("numba-ops", 1), ("numba", 1), ("numba", 2)):
+        sch = Scheme(model, grid, periodic=periodic, backend=backend, threads=threads)
+        sch.forcing = lambda t, U, out: out.__iadd__(S * (1.0 + t))
+        out = np.empty_like(Us)
+        sch.stage(U0, Us, out, 0.3, 0.01, 1.0, 2.0, 3.0, True)
+        outs[(backend, threads)] = out
+    ref = outs[("numpy", 1)]
+    for key, out in outs.items():
+        assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref)), key
+
+
+def test_fused_scan_matches_the_operator_scan():
+    model, _, _ = mms_case()
+    grid = Grid(2.0, 1.0, 8, 6)
+    rng = np.random.default_rng(3)
+    U = np.stack([0.5 + rng.random((6, 8)), rng.normal(size=(6, 8)), rng.normal(size=(6, 8))])
+    fused, ops = Scheme(model, grid), Scheme(model, grid, backend="numba-ops")
+    assert fused.scan(U)[1:] == ops.scan(U)[1:]
+    assert abs(fused.scan(U)[0] - ops.scan(U)[0]) <= 1e-15 * ops.scan(U)[0]
+    for k, i, value, code in ((2, 3, -0.1, 2), (4, 1, np.nan, 1), (1, 5, 1.0 / model.b, 3)):
+        V = U.copy()
+        V[0, k, i] = value
+        assert fused.scan(V)[1:] == (k, i, code) == ops.scan(V)[1:]

@@ -16,8 +16,6 @@ import numpy as np
 
 from granconv.errors import InputError
 
-from continuum.fv.viscous import make_viscous
-
 VISC_STABLE = 2.0  # |dt λ| allowed for SSP-RK3 on the negative real axis (true bound ≈ 2.51)
 
 
@@ -28,28 +26,29 @@ class _Base:
         self.s = scheme
         self.cfl = float(cfl)
         shape = (3, scheme.grid.nz, scheme.grid.nx)
-        self._k = np.empty(shape)
+        self._U1 = np.empty(shape)
+        self._U2 = np.empty(shape)
+        self._vx = np.empty(shape[1:])
+        self._vz = np.empty(shape[1:])
 
     def _relax(self, U, t, h):
         m = self.s.model
         if not m.has_relax or h == 0.0:
             return U
-        vx, vz = U[1] / U[0], U[2] / U[0]
+        vx, vz = np.divide(U[1], U[0], out=self._vx), np.divide(U[2], U[0], out=self._vz)
         m.relax(U[0], vx, vz, t, h)
-        U[1] = U[0] * vx
-        U[2] = U[0] * vz
+        np.multiply(U[0], vx, out=U[1])
+        np.multiply(U[0], vz, out=U[2])
         return U
 
     def _rk3(self, U, t, dt, viscous):
-        k = self._k
-        s = self.s
-        s.rhs(U, t, k, viscous)
-        U1 = U + dt * k
-        s.rhs(U1, t + dt, k, viscous)
-        U2 = 0.75 * U + 0.25 * (U1 + dt * k)
-        s.rhs(U2, t + 0.5 * dt, k, viscous)
+        """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified)."""
+        s, U1, U2 = self.s, self._U1, self._U2
+        out = np.empty_like(U)
+        s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                 # U1 = U + dt L(U)
+        s.stage(U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0, viscous)         # U2 = ¾U + ¼(U1 + dt L(U1))
         # (U + 2 U3*)/3, not U/3 + (2/3) U3*: fl(1/3) + fl(2/3) = 1 − 2⁻⁵⁴ would drift the mass systematically
-        return (U + 2.0 * (U2 + dt * k)) / 3.0
+        return s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous)
 
     def limits(self, rate: float) -> tuple[float, float]:
         """(advective dt limit, viscous dt limit) for the current advective rate."""
@@ -71,7 +70,8 @@ class Explicit(_Base):
         return adv, visc
 
     def step(self, U, t, dt):
-        U = self._relax(U.copy(), t, 0.5 * dt)
+        if self.s.model.has_relax:
+            U = self._relax(U.copy(), t, 0.5 * dt)
         U = self._rk3(U, t, dt, viscous=True)
         return self._relax(U, t + 0.5 * dt, 0.5 * dt)
 
@@ -82,6 +82,7 @@ class IMEX(_Base):
 
     def __init__(self, scheme, cfl: float = 0.4):
         super().__init__(scheme, cfl)
+        from continuum.fv.viscous import make_viscous  # scipy.fft / sparse: imported only when needed
         m = scheme.model
         self.visc = make_viscous(scheme.grid, m.nu, m.chi, scheme.periodic)
 
@@ -98,7 +99,9 @@ class IMEX(_Base):
 
     def step(self, U, t, dt):
         h = 0.5 * dt
-        U = self._relax(U.copy(), t, h)
+        if self.s.model.has_relax or self.visc is not None:
+            U = U.copy()
+        U = self._relax(U, t, h)
         U = self._viscous(U, h)
         U = self._rk3(U, t, dt, viscous=False)
         U = self._viscous(U, h)

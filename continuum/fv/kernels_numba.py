@@ -1,4 +1,4 @@
-"""The hot loops of the finite-volume scheme: module-level numba kernels, compiled once and cached on disk.
+"""The finite-volume operators one by one (primitives, fluxes, viscous term, scan) as cached numba kernels.
 
 Same scheme, same ghost rules and same floating-point formulas as `kernels_numpy`
 (the straightforward version the benchmark compares against):
@@ -13,50 +13,16 @@ Same scheme, same ghost rules and same floating-point formulas as `kernels_numpy
 
 Arrays are [z, x] (rows up, columns across). `periodic` applies to x only.
 
-The model's pressure law is an ARGUMENT of the kernels (`eos(rho, p) -> (P, c²)`, a numba
-dispatcher): numba specialises and inlines it per law, so one kernel source serves every
-model file without edits. A dispatcher argument alone would defeat `cache=True` (numba keys
-it by a random per-process uuid, so every process recompiles and the cache grows);
-`kernel_eos` gives the dispatcher a uuid derived from its module, name and source, so the
-on-disk cache hits in every new process and a changed law recompiles (numba's own cache
-would not notice a change in another file).
+The model's pressure law is an argument of the kernels (see `continuum.fv.jit`).
 """
 from __future__ import annotations
 
-import hashlib
-import inspect
 import math
 
 import numba
 import numpy as np
-from numba.core.dispatcher import Dispatcher
 
-_JITTED: dict = {}
-
-
-def kernel_eos(eos):
-    """The pressure law as a kernel argument: a numba dispatcher with a stable identity.
-
-    A plain Python function is compiled once (cache=True, next to its own file). The
-    dispatcher's uuid — numba's key for a dispatcher-typed argument in the on-disk index —
-    becomes "module.qualname:sha1(source)" instead of a random one (see the module doc).
-    """
-    if not isinstance(eos, Dispatcher):
-        jitted = _JITTED.get(eos)
-        if jitted is None:
-            jitted = _JITTED[eos] = numba.njit(cache=True)(eos)
-        eos = jitted
-    f = eos.py_func
-    try:
-        text = inspect.getsource(f)
-    except (OSError, TypeError):
-        text = repr((f.__code__.co_code, f.__code__.co_consts))
-    uuid = f"granconv:{f.__module__}.{f.__qualname__}:{hashlib.sha1(text.encode()).hexdigest()[:20]}"
-    if getattr(eos, "_MemoMixin__uuid", None) != uuid:  # numba 0.68: _MemoMixin keeps the uuid here
-        eos._MemoMixin__uuid = uuid
-    Dispatcher._memo[uuid] = eos  # unpickled index keys resolve to this very dispatcher
-    return eos
-
+from continuum.fv.jit import kernel_eos
 
 
 @numba.njit(inline="always")

@@ -1,8 +1,14 @@
 """The spatial discretisation: model + grid + boundary rule → right-hand side and limits.
 
 State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell averages).
-`rhs` evaluates −∇·F(U) + ρ a(t) (+ the explicit viscous term when asked) with the
-compiled kernels (`backend="numba"`) or the straightforward numpy ones (`"numpy"`).
+`stage` is one Runge–Kutta stage out = (a·U0 + b·(Us + dt·L(Us)))/d with L = −∇·F(U) + ρ a(t)
+(+ the explicit viscous term when asked); `rhs` evaluates L alone. Backends:
+
+- "numba": the fused stage (`kernels_fused`, one compiled pass per stage; rows on `threads`
+  cores with prange when threads > 1);
+- "numba-ops": the operators one by one (`kernels_numba`) and numpy for the RK combination
+  (the former path, kept for the benchmark);
+- "numpy": the straightforward reference (`kernels_numpy`).
 """
 from __future__ import annotations
 
@@ -14,24 +20,34 @@ from granconv.errors import InputError, SolverBlowUp
 
 from continuum.fv import kernels_numpy
 
+BACKENDS = ("numba", "numba-ops", "numpy")
+
 BAD = {1: "NaN/inf in the state", 2: "density rho <= 0", 3: "density rho >= 1/b (pressure law diverges)"}
 
 
 class Scheme:
-    def __init__(self, model, grid, periodic: bool = False, backend: str = "numba"):
+    def __init__(self, model, grid, periodic: bool = False, backend: str = "numba", threads: int = 1):
         if not periodic and grid.nx < 3:
             raise InputError(f"continuum.nx = {grid.nx} is too small for side walls; allowed: nx >= 3 (or periodic x)")
         if grid.nz < 3:
             raise InputError(f"continuum.nz = {grid.nz} is too small; allowed: nz >= 3")
         self.model, self.grid, self.periodic = model, grid, bool(periodic)
-        if backend == "numba":
+        if backend in ("numba", "numba-ops"):
             from continuum.fv import kernels_numba
             self.k = kernels_numba.NumbaKernels(model.eos)
         elif backend == "numpy":
             self.k = kernels_numpy.NumpyKernels(model.eos)
         else:
-            raise InputError(f"backend = {backend!r} is invalid; allowed: 'numba', 'numpy'")
-        self.backend = backend
+            raise InputError(f"backend = {backend!r} is invalid; allowed: {', '.join(map(repr, BACKENDS))}")
+        if not (isinstance(threads, int) and threads >= 1):
+            raise InputError(f"threads = {threads!r} is invalid; allowed: an integer >= 1")
+        self.backend, self.threads = backend, threads
+        self.fused = None
+        if backend == "numba":
+            from continuum.fv import kernels_fused
+            self.fused = kernels_fused
+        self._L = None
+        self._no_src = np.zeros((3, 1, 1))
         self.p = np.asarray(model.eos_params, dtype=np.float64)
         self.rmax = float(model.rho_max)
         shape = (grid.nz, grid.nx)
@@ -57,6 +73,36 @@ class Scheme:
         self.rhs_calls += 1
         return out
 
+    def stage(self, U0: np.ndarray, Us: np.ndarray, out: np.ndarray, t: float, dt: float,
+              a: float, b: float, d: float, viscous: bool) -> np.ndarray:
+        """out = (a·U0 + b·(Us + dt·L(Us, t))) / d, one Runge–Kutta stage (out must not alias Us)."""
+        if self.fused is None:
+            if self._L is None:
+                self._L = np.empty_like(Us)
+            L = self.rhs(Us, t, self._L, viscous)
+            np.divide(a * U0 + b * (Us + dt * L), d, out=out)
+            return out
+        g, m = self.grid, self.model
+        ax, az = m.body_force(t)
+        nu = m.nu if viscous else 0.0
+        src = self._no_src
+        if self.forcing is not None:
+            if self._L is None:
+                self._L = np.empty_like(Us)
+            src = self._L
+            src[...] = 0.0
+            self.forcing(t, Us, src)
+        args = (self.k.eos, U0, Us, out, src, src is not self._no_src, float(a), float(b), float(d), float(dt),
+                g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic)
+        if self.threads > 1:
+            import numba
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+            self.fused.fused_stage_rows(*args, min(self.threads, g.nz // 4 or 1))
+        else:
+            self.fused.fused_stage(*args)
+        self.rhs_calls += 1
+        return out
+
     def viscous_rate(self) -> float:
         """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)."""
         m = self.model
@@ -68,6 +114,9 @@ class Scheme:
     # ------------------------------------------------------------------ checks
     def scan(self, U: np.ndarray) -> tuple[float, int, int, int]:
         """(advective rate Σ(|v|+c)/h, k, i of its max, bad code) — see `BAD`."""
+        if self.fused is not None:
+            r, k, i, code = self.fused.scan_state(self.k.eos, U, self.p, self.rmax, self.idx, self.idz)
+            return float(r), int(k), int(i), int(code)
         with np.errstate(all="ignore"):
             self.k.primitives(U[0], U[1], U[2], self.u, self.w, self.c, self.p)
         r, k, i, code = self.k.scan(U[0], self.u, self.w, self.c, self.p, self.rmax, self.idx, self.idz)

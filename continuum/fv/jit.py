@@ -1,0 +1,55 @@
+"""How the kernels receive a model's pressure law: a numba dispatcher that the disk cache can key.
+
+The kernels take the law `eos(rho, p) -> (P, c²)` as an ARGUMENT, so one kernel source serves
+every model file without edits; numba specialises the kernel per law and inlines the law.
+Two things stand in the way, and `kernel_eos` removes both:
+
+1. numba keys a dispatcher-typed argument in the on-disk cache index by the dispatcher's uuid,
+   which is random per process: every new process would miss the cache, recompile and append
+   another entry. `kernel_eos` sets the uuid to "module.qualname:sha1(source)", so the index
+   key is the same in every process, and an edited law gets a new key (numba's own cache
+   checks only the kernel's file, and would serve stale code after a change in the model file).
+   Tested: tests/test_continuum_kernels.py.
+2. A law compiled with numba's default error model raises on a division by zero, i.e. a branch
+   in every cell that keeps LLVM from vectorising the loops around it. The kernels get their own
+   copy compiled with error_model="numpy" (IEEE inf/NaN, which the state scan reports). That copy
+   is not cached itself: it is compiled only when a kernel is, and a kernel loaded from the cache
+   carries the law's code inside it.
+
+Alternatives measured (one process each, 1e6 cells): a first-class function-pointer argument
+(`types.FunctionType`) caches fine but is an indirect call per evaluation, 3.0–5.6 ns against
+1.3–1.9 ns inlined, and blocks vectorisation; a closure per law (the former `build`) cannot be
+cached at all.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+
+import numba
+from numba.core.dispatcher import Dispatcher
+
+_FOR_KERNELS: dict = {}
+
+
+def law_uuid(py_func) -> str:
+    """A process-independent identity of a pressure law: module, name and source hash."""
+    try:
+        text = inspect.getsource(py_func)
+    except (OSError, TypeError):
+        text = repr((py_func.__code__.co_code, py_func.__code__.co_consts))
+    digest = hashlib.sha1(text.encode()).hexdigest()[:20]
+    return f"granconv:{py_func.__module__}.{py_func.__qualname__}:{digest}"
+
+
+def kernel_eos(eos):
+    """The kernels' copy of a pressure law (a Python function or a numba dispatcher), keyed stably."""
+    py_func = eos.py_func if isinstance(eos, Dispatcher) else eos
+    jitted = _FOR_KERNELS.get(py_func)
+    if jitted is None:
+        jitted = numba.njit(error_model="numpy")(py_func)
+        uuid = law_uuid(py_func)
+        jitted._MemoMixin__uuid = uuid  # numba 0.68 keeps the uuid here (lazily set, so still unset)
+        _FOR_KERNELS[py_func] = jitted
+    Dispatcher._memo[jitted._MemoMixin__uuid] = jitted  # unpickled index keys resolve to this dispatcher
+    return jitted

@@ -1,0 +1,322 @@
+"""One Runge–Kutta stage of the finite-volume scheme as ONE compiled pass over the grid.
+
+    out = (a·U0 + b·(Us + dt·L(Us))) / d,   L = −∇·F + ρ(ax, az) [+ ρν(∇²v + χ∇(∇·v))] [+ S]
+
+The scheme is the one of `kernels_numpy` (the reference) and `kernels_numba` (the operators
+one by one): MUSCL in the primitives with the MC limiter, Rusanov fluxes with the cell wave
+speeds, exact wall fluxes (0, P(ρ_wall), 0), odd velocity ghosts, clipped linear density ghosts.
+
+How it runs: rows are swept bottom to top. Each row's primitives (ρ, vx, vz, c) are computed
+once, into a ring of four ghost-padded rows (the ghosts — walls, periodic wrap, the ghost rows
+below the floor and above the lid — are ordinary entries, so every inner loop is branch-free
+and vectorises). Each face flux is computed once: the x-faces of a row into a row buffer, the
+z-face above a row is kept for the row above. The update, the viscous stencil and the RK
+combination are applied in the same row loop, so the only full-grid traffic is reading Us and
+U0 and writing out (72 B per cell). `fused_stage_rows` runs blocks of rows on the cores
+(`prange`); a block recomputes the two rows of primitives below it.
+
+A 1D column (periodic x, nx = 1) is not handled here (see `Scheme.stage`).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# contract: a·b + c may become one fused multiply-add (differences of round-off size only)
+_FM = {"contract"}
+_OPTS = dict(cache=True, error_model="numpy", boundscheck=False, fastmath=_FM)
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def mc(dm, dp):
+    """MC-limited slope, branch-free (selects): 0 at extrema, else minmod-like of (½(dm+dp), 2dm, 2dp)."""
+    s = 0.5 * (dm + dp)
+    pos = min(min(s, 2.0 * dm), 2.0 * dp)
+    neg = max(max(s, 2.0 * dm), 2.0 * dp)
+    lim = pos if dm > 0.0 else neg
+    return lim if dm * dp > 0.0 else 0.0
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def ghost_rho(r0, r1, rmax):
+    return min(max(2.0 * r0 - r1, 0.5 * r0), 0.5 * (r0 + rmax))
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _fill_row(eos, Us, kk, R, V, W, C, j, p, nx, periodic):
+    """Primitives of grid row kk into ring slot j (cells at 1..nx, x-ghosts at 0 and nx+1)."""
+    for i in range(nx):
+        r = Us[0, kk, i]
+        inv = 1.0 / r
+        u = Us[1, kk, i] * inv
+        w = Us[2, kk, i] * inv
+        _P, c2 = eos(r, p)
+        c = math.sqrt(max(c2, 0.0))
+        ok = r > 0.0
+        R[j, i + 1] = r
+        V[j, i + 1] = u if ok else math.nan
+        W[j, i + 1] = w if ok else math.nan
+        C[j, i + 1] = c if ok else math.nan
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _x_ghosts(R, V, W, C, j, nx, periodic, rmax):
+    if periodic:
+        R[j, 0], V[j, 0], W[j, 0], C[j, 0] = R[j, nx], V[j, nx], W[j, nx], C[j, nx]
+        R[j, nx + 1], V[j, nx + 1], W[j, nx + 1], C[j, nx + 1] = R[j, 1], V[j, 1], W[j, 1], C[j, 1]
+    else:
+        R[j, 0] = ghost_rho(R[j, 1], R[j, 2], rmax)
+        V[j, 0], W[j, 0], C[j, 0] = -V[j, 1], -W[j, 1], C[j, 1]
+        R[j, nx + 1] = ghost_rho(R[j, nx], R[j, nx - 1], rmax)
+        V[j, nx + 1], W[j, nx + 1], C[j, nx + 1] = -V[j, nx], -W[j, nx], C[j, nx]
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _load_row(eos, Us, kk, R, V, W, C, p, nx, nz, periodic, rmax):
+    """Ring slot of row kk (−1 ≤ kk ≤ nz): a grid row, or a ghost row below the floor / above the lid."""
+    j = (kk + 4) & 3
+    if 0 <= kk < nz:
+        _fill_row(eos, Us, kk, R, V, W, C, j, p, nx, periodic)
+        _x_ghosts(R, V, W, C, j, nx, periodic, rmax)
+        return
+    k0, k1 = (0, 1) if kk < 0 else (nz - 1, nz - 2)
+    _fill_row(eos, Us, k0, R, V, W, C, j, p, nx, periodic)
+    _x_ghosts(R, V, W, C, j, nx, periodic, rmax)
+    for i in range(nx + 2):  # odd in z (and, through the x-ghosts, odd in both at the corners)
+        V[j, i] = -V[j, i]
+        W[j, i] = -W[j, i]
+    for i in range(nx):
+        R[j, i + 1] = ghost_rho(Us[0, k0, i], Us[0, k1, i], rmax)
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _z_slopes(R, V, W, kk, SR, SU, SW, s, nx):
+    """Limited z-slopes of (ρ, vx, vz) of grid row kk into slope slot s (needs ring rows kk−1..kk+1)."""
+    jm, j0, jp = (kk + 3) & 3, (kk + 4) & 3, (kk + 5) & 3
+    for i in range(1, nx + 1):
+        SR[s, i] = mc(R[j0, i] - R[jm, i], R[jp, i] - R[j0, i])
+        SU[s, i] = mc(V[j0, i] - V[jm, i], V[jp, i] - V[j0, i])
+        SW[s, i] = mc(W[j0, i] - W[jm, i], W[jp, i] - W[j0, i])
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _rusanov(rL, nL, tL, PL, rR, nR, tR, PR, a):
+    """Rusanov flux (mass, normal, tangential momentum) of face states L, R with pressures PL, PR.
+
+    The pressures are evaluated by the caller, in the loop itself: a law called here would
+    stay an out-of-line call (LLVM's inliner declines the bigger body) and block vectorisation.
+    """
+    mL = rL * nL
+    mR = rR * nR
+    f0 = 0.5 * (mL + mR) - 0.5 * a * (rR - rL)
+    f1 = 0.5 * (mL * nL + PL + mR * nR + PR) - 0.5 * a * (mR - mL)
+    f2 = 0.5 * (mL * tL + mR * tR) - 0.5 * a * (rR * tR - rL * tL)
+    return f0, f1, f2
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _z_faces(eos, R, V, W, C, SR, SU, SW, kk, s, FZ, p, nx, nz):
+    """Flux through the z-face above grid row kk (slopes of kk in slot s, of kk+1 in 1−s) into FZ.
+
+    Fluxes are stored interleaved, FZ[3i + component] (a constant stride: LLVM vectorises the stores).
+    """
+    j0 = (kk + 4) & 3
+    if kk == nz - 1:  # the lid: no mass, no convected momentum, the wall pressure
+        for i in range(1, nx + 1):
+            Pw, _c = eos(R[j0, i] + 0.5 * SR[s, i], p)
+            FZ[3 * i + 0] = 0.0
+            FZ[3 * i + 1] = Pw
+            FZ[3 * i + 2] = 0.0
+        return
+    jp = (kk + 5) & 3
+    t = 1 - s
+    for i in range(1, nx + 1):
+        a = max(abs(W[j0, i]) + C[j0, i], abs(W[jp, i]) + C[jp, i])
+        rL = R[j0, i] + 0.5 * SR[s, i]
+        rR = R[jp, i] - 0.5 * SR[t, i]
+        PL, _c = eos(rL, p)
+        PR, _c = eos(rR, p)
+        f0, f1, f2 = _rusanov(rL, W[j0, i] + 0.5 * SW[s, i], V[j0, i] + 0.5 * SU[s, i], PL,
+                              rR, W[jp, i] - 0.5 * SW[t, i], V[jp, i] - 0.5 * SU[t, i], PR, a)
+        FZ[3 * i + 0] = f0
+        FZ[3 * i + 1] = f1  # normal (z) momentum
+        FZ[3 * i + 2] = f2  # tangential (x) momentum
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _floor_faces(eos, R, SR, FZ, p, nx):
+    """The floor face below row 0 (slopes of row 0 in slot 0)."""
+    j0 = 0 & 3
+    for i in range(1, nx + 1):
+        Pw, _c = eos(R[j0, i] - 0.5 * SR[0, i], p)
+        FZ[3 * i + 0] = 0.0
+        FZ[3 * i + 1] = Pw
+        FZ[3 * i + 2] = 0.0
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _x_faces(eos, R, V, W, C, kk, XR, XU, XW, FX, p, nx, periodic):
+    """x-slopes of grid row kk and the fluxes through its nx+1 x-faces (face f left of cell f)."""
+    j = (kk + 4) & 3
+    for i in range(1, nx + 1):
+        XR[i] = mc(R[j, i] - R[j, i - 1], R[j, i + 1] - R[j, i])
+        XU[i] = mc(V[j, i] - V[j, i - 1], V[j, i + 1] - V[j, i])
+        XW[i] = mc(W[j, i] - W[j, i - 1], W[j, i + 1] - W[j, i])
+    for f in range(2, nx + 1):  # interior faces, between padded cells f-1 and f
+        a = max(abs(V[j, f - 1]) + C[j, f - 1], abs(V[j, f]) + C[j, f])
+        rL = R[j, f - 1] + 0.5 * XR[f - 1]
+        rR = R[j, f] - 0.5 * XR[f]
+        PL, _c = eos(rL, p)
+        PR, _c = eos(rR, p)
+        f0, f1, f2 = _rusanov(rL, V[j, f - 1] + 0.5 * XU[f - 1], W[j, f - 1] + 0.5 * XW[f - 1], PL,
+                              rR, V[j, f] - 0.5 * XU[f], W[j, f] - 0.5 * XW[f], PR, a)
+        FX[3 * f + 0] = f0
+        FX[3 * f + 1] = f1
+        FX[3 * f + 2] = f2
+    if periodic:  # the face between the last and the first cell, counted at both ends
+        a = max(abs(V[j, nx]) + C[j, nx], abs(V[j, 1]) + C[j, 1])
+        rL = R[j, nx] + 0.5 * XR[nx]
+        rR = R[j, 1] - 0.5 * XR[1]
+        PL, _c = eos(rL, p)
+        PR, _c = eos(rR, p)
+        f0, f1, f2 = _rusanov(rL, V[j, nx] + 0.5 * XU[nx], W[j, nx] + 0.5 * XW[nx], PL,
+                              rR, V[j, 1] - 0.5 * XU[1], W[j, 1] - 0.5 * XW[1], PR, a)
+        FX[3 * 1 + 0], FX[3 * 1 + 1], FX[3 * 1 + 2] = f0, f1, f2
+        FX[3 * (nx + 1) + 0], FX[3 * (nx + 1) + 1], FX[3 * (nx + 1) + 2] = f0, f1, f2
+    else:
+        PL, _c = eos(R[j, 1] - 0.5 * XR[1], p)
+        PR, _c = eos(R[j, nx] + 0.5 * XR[nx], p)
+        FX[3 * 1 + 0], FX[3 * 1 + 1], FX[3 * 1 + 2] = 0.0, PL, 0.0
+        FX[3 * (nx + 1) + 0], FX[3 * (nx + 1) + 1], FX[3 * (nx + 1) + 2] = 0.0, PR, 0.0
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, dt, idx, idz, ax, az,
+                nu, chi, ix2, iz2, ixz, nx):
+    """out[:, kk] = (a·U0 + b·(Us + dt·L)) / d for grid row kk (fluxes in FX, FZL below, FZH above)."""
+    jm, j0, jp = (kk + 3) & 3, (kk + 4) & 3, (kk + 5) & 3
+    for i in range(1, nx + 1):
+        r = R[j0, i]
+        lr = -(FX[3 * i + 3 + 0] - FX[3 * i + 0]) * idx + -(FZH[3 * i + 0] - FZL[3 * i + 0]) * idz
+        lx = r * ax + -(FX[3 * i + 3 + 1] - FX[3 * i + 1]) * idx + -(FZH[3 * i + 2] - FZL[3 * i + 2]) * idz
+        lz = r * az + -(FX[3 * i + 3 + 2] - FX[3 * i + 2]) * idx + -(FZH[3 * i + 1] - FZL[3 * i + 1]) * idz
+        if nu != 0.0:
+            u0 = V[j0, i]
+            w0 = W[j0, i]
+            uxx = (V[j0, i - 1] - 2.0 * u0 + V[j0, i + 1]) * ix2
+            uzz = (V[jm, i] - 2.0 * u0 + V[jp, i]) * iz2
+            wxx = (W[j0, i - 1] - 2.0 * w0 + W[j0, i + 1]) * ix2
+            wzz = (W[jm, i] - 2.0 * w0 + W[jp, i]) * iz2
+            vx = uxx + uzz
+            vz = wxx + wzz
+            if chi != 0.0:
+                wxz = (W[jp, i + 1] - W[jp, i - 1] - W[jm, i + 1] + W[jm, i - 1]) * ixz
+                uxz = (V[jp, i + 1] - V[jp, i - 1] - V[jm, i + 1] + V[jm, i - 1]) * ixz
+                vx = vx + chi * (uxx + wxz)
+                vz = vz + chi * (wzz + uxz)
+            lx = lx + r * nu * vx
+            lz = lz + r * nu * vz
+        c = i - 1
+        if has_src:
+            lr = lr + src[0, kk, c]
+            lx = lx + src[1, kk, c]
+            lz = lz + src[2, kk, c]
+        out[0, kk, c] = (a0 * U0[0, kk, c] + b * (Us[0, kk, c] + dt * lr)) / d
+        out[1, kk, c] = (a0 * U0[1, kk, c] + b * (Us[1, kk, c] + dt * lx)) / d
+        out[2, kk, c] = (a0 * U0[2, kk, c] + b * (Us[2, kk, c] + dt * lz)) / d
+
+
+@numba.njit(**_OPTS)
+def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz, ax, az, p, rmax,
+                nu, chi, periodic):
+    """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1)."""
+    nz, nx = Us.shape[1], Us.shape[2]
+    idx, idz = 1.0 / dx, 1.0 / dz
+    ix2, iz2, ixz = 1.0 / (dx * dx), 1.0 / (dz * dz), 0.25 / (dx * dz)
+    R = np.empty((4, nx + 2))
+    V = np.empty((4, nx + 2))
+    W = np.empty((4, nx + 2))
+    C = np.empty((4, nx + 2))
+    SR = np.empty((2, nx + 2))
+    SU = np.empty((2, nx + 2))
+    SW = np.empty((2, nx + 2))
+    XR = np.empty(nx + 2)
+    XU = np.empty(nx + 2)
+    XW = np.empty(nx + 2)
+    FX = np.empty(3 * (nx + 2))
+    FZL = np.empty(3 * (nx + 2))  # the z-face below the current row
+    FZH = np.empty(3 * (nx + 2))  # and above it
+    # prologue: ring rows k_lo−1 … k_lo+1, the slopes of row k_lo, the z-face below it
+    if k_lo == 0:
+        for kk in (-1, 0, 1):
+            _load_row(eos, Us, kk, R, V, W, C, p, nx, nz, periodic, rmax)
+        _z_slopes(R, V, W, 0, SR, SU, SW, 0, nx)
+        _floor_faces(eos, R, SR, FZL, p, nx)
+    else:
+        for kk in range(k_lo - 2, k_lo + 2):
+            _load_row(eos, Us, kk, R, V, W, C, p, nx, nz, periodic, rmax)
+        _z_slopes(R, V, W, k_lo - 1, SR, SU, SW, 1, nx)
+        _z_slopes(R, V, W, k_lo, SR, SU, SW, 0, nx)
+        _z_faces(eos, R, V, W, C, SR, SU, SW, k_lo - 1, 1, FZL, p, nx, nz)
+    s = 0  # slope slot of the current row
+    for kk in range(k_lo, k_hi):
+        if kk + 2 <= nz:
+            _load_row(eos, Us, kk + 2, R, V, W, C, p, nx, nz, periodic, rmax)
+        if kk + 1 < nz:
+            _z_slopes(R, V, W, kk + 1, SR, SU, SW, 1 - s, nx)
+        _z_faces(eos, R, V, W, C, SR, SU, SW, kk, s, FZH, p, nx, nz)
+        _x_faces(eos, R, V, W, C, kk, XR, XU, XW, FX, p, nx, periodic)
+        _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, dt, idx, idz, ax, az,
+                    nu, chi, ix2, iz2, ixz, nx)
+        s = 1 - s
+        FZL, FZH = FZH, FZL
+
+
+@numba.njit(**_OPTS)
+def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic):
+    """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d."""
+    stage_block(eos, U0, Us, out, src, has_src, 0, Us.shape[1], a0, b, d, dt, dx, dz, ax, az, p, rmax,
+                nu, chi, periodic)
+
+
+@numba.njit(parallel=True, **_OPTS)
+def fused_stage_rows(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
+                     blocks):
+    """The same stage with the rows split into `blocks` bands run in parallel (prange)."""
+    nz = Us.shape[1]
+    for q in numba.prange(blocks):
+        stage_block(eos, U0, Us, out, src, has_src, q * nz // blocks, (q + 1) * nz // blocks, a0, b, d, dt,
+                    dx, dz, ax, az, p, rmax, nu, chi, periodic)
+
+
+@numba.njit(**_OPTS)
+def scan_state(eos, U, p, rmax, idx, idz):
+    """(largest (|vx|+c)/dx + (|vz|+c)/dz, its k, i, bad code) straight from the state; codes as `Scheme.scan`."""
+    nz, nx = U.shape[1], U.shape[2]
+    best = 0.0
+    kb = 0
+    ib = 0
+    for k in range(nz):
+        for i in range(nx):
+            rho = U[0, k, i]
+            if rho <= 0.0:
+                return best, k, i, 2
+            inv = 1.0 / rho
+            u = U[1, k, i] * inv
+            w = U[2, k, i] * inv
+            if not (math.isfinite(rho) and math.isfinite(u) and math.isfinite(w)):
+                return best, k, i, 1
+            if rho >= rmax:
+                return best, k, i, 3
+            _P, c2 = eos(rho, p)
+            cc = math.sqrt(max(c2, 0.0))
+            rate = (abs(u) + cc) * idx + (abs(w) + cc) * idz
+            if not math.isfinite(rate):
+                return best, k, i, 1
+            if rate > best:
+                best = rate
+                kb = k
+                ib = i
+    return best, kb, ib, 0
