@@ -21,6 +21,11 @@ from dem_cases.euler import EULER_DIR, write_euler
 from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
+# HDF5 filter of the per-frame position/velocity datasets. None (no compression), by measurement
+# (tests/bench_cg.py, frames with LIGGGHTS' 6 significant digits): gzip-1+shuffle stores 0.905 of the
+# raw size and lzf+shuffle 0.95, but reading a frame costs 6.9x more CPU with either (298 and 304 us
+# against 43 us for 2018 grains); no filter also keeps the file readable by any HDF5 tool.
+FRAME_COMPRESSION: dict = {}
 
 
 def frame_steps(p: RunPlan) -> np.ndarray:
@@ -188,8 +193,7 @@ def _write_layout(f, arr: dict, N: int, creator_version: str):
         s = g.create_group(name)
         s.create_dataset("step", data=arr["step"])
         s.create_dataset("time", data=arr["time"])
-        out.append(s.create_dataset("value", shape=(F, N, 3), dtype="f8", chunks=(1, N, 3),
-                                    compression="gzip", compression_opts=1, shuffle=True))
+        out.append(s.create_dataset("value", shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION))
     for name in ("phase", "cycle", "plate_z"):
         o = f.create_group(f"observables/{name}")
         o.create_dataset("step", data=arr["step"])
