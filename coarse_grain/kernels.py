@@ -129,6 +129,18 @@ def _fold(padded, out, px, pz, sx, sz, nx, nz):
                 out[f, m, k] += szf * sxf * padded[f, L, K]
 
 
+@nb.njit(cache=True, fastmath=False, nogil=True)
+def moments_add(q, ref, s1, s2, cr):
+    """One pass of `stats.Moments.add` for (nf, M) views: d = q - ref; s1 += d; s2 += d²; cr += d[0] d."""
+    nf, m = q.shape
+    for f in range(nf):
+        for j in range(m):
+            d = q[f, j] - ref[f, j]
+            s1[f, j] += d
+            s2[f, j] += d * d
+            cr[f, j] += (q[0, j] - ref[0, j]) * d
+
+
 class Depositor:
     """Deposits per-particle amounts onto a grid of the box with a fixed kernel and mirror walls.
 
@@ -169,6 +181,11 @@ class Depositor:
         return out
 
     def deposit(self, x, z, amounts) -> np.ndarray:
-        p = self.new_padded()
+        """(nf, nz, nx) fields; the padded scratch grid is kept between calls (no page faults per frame)."""
+        p = getattr(self, "_pad", None)
+        if p is None:
+            p = self._pad = self.new_padded()
+        else:
+            p.fill(0.0)
         self.add(p, x, z, amounts)
         return self.fold(p)
