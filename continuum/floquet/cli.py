@@ -34,6 +34,10 @@ def add_arguments(p) -> None:
     p.add_argument("--qmax", type=float, default=2.0, help="largest q of the scan (default 2)")
     p.add_argument("--nq", type=int, default=16, help="q values in the scan (default 16)")
     p.add_argument("--side-walls", action="store_true", help="only the modes q = n pi/W of a box with side walls")
+    p.add_argument("--no-adaptive", action="store_true",
+                   help="no adaptive q refinement (only the scan values, the best one refined by Brent)")
+    p.add_argument("--q-tol", type=float, default=2e-3,
+                   help="adaptive refinement: smallest q interval split (default 2e-3; narrower tongues may be missed)")
     p.add_argument("--find-gamma-c", action="store_true", help="find Gamma_c (max_q sigma_eff = 0) by brentq in the Gamma range")
     p.add_argument("--gamma-range", default="1.0:1.6", metavar="LO:HI", help="bracket for --find-gamma-c without --gamma-scan")
     p.add_argument("--out", default=None, metavar="CASE_DIR", help="write CASE_DIR/stability_A.h5")
@@ -87,6 +91,9 @@ def run(args) -> int:
     if args.gamma_scan:
         lo, hi, n = _range(args.gamma_scan, "gamma-scan", 3)
         gammas = list(np.linspace(lo, hi, int(n)))
+    if not (0 < args.q_tol < 1):
+        raise InputError(f"stability: --q-tol = {args.q_tol!r} is invalid; allowed: 0 < q-tol < 1")
+    adaptive = not (args.no_adaptive or args.side_walls)
     if args.nq < 1 or not (0 <= args.qmin <= args.qmax) or not math.isfinite(args.qmax):
         raise InputError(f"stability: q range qmin = {args.qmin}, qmax = {args.qmax}, nq = {args.nq} is invalid; "
                          "allowed: 0 <= qmin <= qmax, nq >= 1")
@@ -103,7 +110,7 @@ def run(args) -> int:
         qs = np.linspace(args.qmin, args.qmax, args.nq)
     spec = {"version": STABILITY_VERSION, "params": p, "gammas": [float(g) for g in gammas], "nz": args.nz,
             "q": [float(q) for q in qs], "side_walls": bool(args.side_walls), "find_gamma_c": bool(args.find_gamma_c),
-            "gamma_range": args.gamma_range}
+            "gamma_range": args.gamma_range, "adaptive": adaptive, "q_tol": args.q_tol}
     ihash = config_hash(spec)
     out = None
     if args.out:
@@ -117,13 +124,17 @@ def run(args) -> int:
     print(f"model A: T = {p['T']:g}, R = {p['R']:g}, chi = {p['chi']:g}, b = {p['b']:g}, H = {p['H']:g}, "
           f"W = {p['W']:g}, nz = {args.nz}{', side-wall modes q = n pi/W' if args.side_walls else ''}")
     for g in gammas:
-        s = scan_gamma(model, g, args.nz, qs=qs, refine=not args.side_walls)
+        s = scan_gamma(model, g, args.nz, qs=qs, refine=not args.side_walls, adaptive=adaptive, q_tol=args.q_tol)
         scans.append(s)
         print(f"\nGamma = {g:.4f}  (base state: {s.base_info['nsteps_per_period']} steps/period, "
               f"periodic to {s.base_info['periodicity_residual']:.1e}; {s.seconds:.1f} s)")
         print("      q     sigma_eff")
         for q, sg in zip(s.q, s.sigma):
             print(f"  {q:7.4f}  {sg:+.6f}")
+        if s.refined is not None:
+            a = s.refined
+            inner = "none" if a.interior_max is None else f"{a.interior_max:+.6f} at q = {a.q_interior:.4f}"
+            print(f"  adaptive refinement: {len(a.samples)} q values (q_tol {args.q_tol:g}); interior maximum {inner}")
         print(f"  max sigma_eff = {s.sigma_max:+.6f} at q_m = {s.q_max:.4f}")
     gc = qm = None
     evals = []
@@ -134,7 +145,8 @@ def run(args) -> int:
             lo, hi = (gammas[idx[0]], gammas[idx[0] + 1]) if idx.size else (gammas[0], gammas[-1])
         else:
             lo, hi = _range(args.gamma_range, "gamma-range", 2)
-        gc, qm, evals = find_gamma_c(model, args.nz, lo, hi, qs=qs, refine=not args.side_walls)
+        gc, qm, evals = find_gamma_c(model, args.nz, lo, hi, qs=qs, refine=not args.side_walls, adaptive=adaptive,
+                                     q_tol=args.q_tol, scan0=scans[-1].refined)
         if gc is None:
             print(f"\nGamma_c: max_q sigma_eff does not change sign on [{lo:g}, {hi:g}] "
                   f"(values {', '.join(f'{e[1]:+.4f}' for e in evals)}): no Gamma_c there")
@@ -162,6 +174,14 @@ def run(args) -> int:
             if evals:
                 f.create_dataset("gamma_c_search", data=np.array(evals, float))
                 f["gamma_c_search"].attrs["columns"] = "gamma, sigma_max, q_max"
+            for i, sc in enumerate(scans):
+                if sc.refined is not None:
+                    a = f.create_group(f"refined/{i}")
+                    a.attrs["gamma"] = sc.gamma
+                    for name in ("q", "sigma", "branch", "phase"):
+                        a.create_dataset(name, data=sc.refined.column(name))
+                    a.attrs["interior_max"] = np.nan if sc.refined.interior_max is None else sc.refined.interior_max
+                    a.attrs["q_interior"] = np.nan if sc.refined.q_interior is None else sc.refined.q_interior
             conv = f.create_group("convergence")
             for k in ("nsteps_per_period", "dt", "periodicity_residual", "max_cfl", "newton_iterations"):
                 conv.create_dataset(k, data=np.array([s.base_info[k] for s in scans]))

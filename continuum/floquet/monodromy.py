@@ -12,6 +12,7 @@ start and measures the growth of the norm; `monodromy_dense` builds the full mat
 """
 from __future__ import annotations
 
+import cmath
 import math
 import time
 from dataclasses import dataclass, field
@@ -23,6 +24,8 @@ from scipy.sparse.linalg import LinearOperator, eigs, ArpackNoConvergence
 from granconv.errors import InputError, SolverBlowUp
 from continuum.floquet.base_state import ModelA, BaseState, base_state, TWO_PI
 from continuum.floquet.tangent import period_map, nvec
+
+REAL_TOL = 1e-7  # |Im mu| <= REAL_TOL |mu|: the dominant multiplier is real (ARPACK returns exact zeros there)
 
 
 def sigma_of(mu) -> float:
@@ -107,6 +110,8 @@ class Scan:
     multipliers: list = field(default_factory=list)
     seconds: float = 0.0
     matvecs: int = 0
+    refined: "QScan | None" = None    # every sample of the adaptive scan
+    base: "BaseState | None" = None
 
 
 def scan_q(base: BaseState, qs, k: int = 3, tol: float = 1e-7) -> tuple[np.ndarray, list, int]:
@@ -150,11 +155,22 @@ def max_sigma(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: int = 
 
 
 def scan_gamma(model: ModelA, gamma: float, nz: int, qs=None, nsteps=None, cfl: float = 1.0,
-               refine: bool = True, qmin=0.05, qmax=2.0, nq=12, y_init=None, check_resolution=True) -> Scan:
-    """Base state at Gamma, sigma_eff on a q grid, and the refined maximum."""
+               refine: bool = True, qmin=0.05, qmax=2.0, nq=12, y_init=None, check_resolution=True,
+               adaptive: bool = True, q_tol: float = 2e-3) -> Scan:
+    """Base state at Gamma, sigma_eff over q and its maximum.
+
+    adaptive (default): `adaptive_scan` seeded with `qs` (or nq uniform values on [qmin, qmax]);
+    Scan.q/sigma are then the seeds' values and Scan.refined holds every sample. Otherwise the fixed
+    grid, refined around its best point by bounded Brent when `refine`."""
     t0 = time.perf_counter()
     m = model.with_(gamma=float(gamma))
     bs = base_state(m, nz, nsteps=nsteps, cfl=cfl, y_init=y_init, check_resolution=check_resolution)
+    if adaptive and refine:
+        seeds = np.linspace(qmin, qmax, nq) if qs is None else np.asarray(qs, float)
+        a = adaptive_scan(bs, float(seeds.min()), float(seeds.max()), 0, q_tol=q_tol, seeds=seeds)
+        picked = [min(a.samples, key=lambda x: abs(x.q - q)) for q in seeds]
+        return Scan(float(gamma), seeds, np.array([p.sigma for p in picked]), a.sigma_max, a.q_max, bs.info(),
+                    [np.array([p.mu]) for p in picked], time.perf_counter() - t0, a.matvecs, a, bs)
     if qs is None:
         smax, qm, qs, sig, nmv = max_sigma(bs, qmin, qmax, nq)
         mus = []
@@ -167,27 +183,42 @@ def scan_gamma(model: ModelA, gamma: float, nz: int, qs=None, nsteps=None, cfl: 
             smax, qm, _, _, n2 = max_sigma(bs, qs[max(i - 1, 0)], qs[min(i + 1, len(qs) - 1)], 3)
             nmv += n2
     return Scan(float(gamma), np.asarray(qs), np.asarray(sig), smax, qm, bs.info(), mus,
-                time.perf_counter() - t0, nmv)
+                time.perf_counter() - t0, nmv, None, bs)
 
 
 def find_gamma_c(model: ModelA, nz: int, lo: float, hi: float, *, nsteps=None, cfl: float = 1.0,
-                 qmin=0.05, qmax=2.0, nq=12, xtol=2e-4, check_resolution=True, qs=None, refine=True):
-    """Gamma_c where max_q sigma_eff crosses zero in [lo, hi] (brentq); None if it does not change sign.
+                 qmin=0.05, qmax=2.0, nq=12, xtol=2e-4, check_resolution=True, qs=None, refine=True,
+                 adaptive: bool = True, q_tol: float = 2e-3, level: float = 0.0, scan0: "QScan | None" = None):
+    """Gamma_c where max_q sigma_eff crosses `level` (0: Gamma_c) in [lo, hi] (brentq); None if it does not.
 
-    `qs` fixes the q values (e.g. the side-wall modes n pi/W; `refine=False` keeps them discrete);
-    otherwise each Gamma scans nq values on [qmin, qmax] and refines the maximum.
+    `qs` fixes the q values (e.g. the side-wall modes n pi/W; `refine=False` keeps them discrete).
+    adaptive: the first Gamma gets a full `adaptive_scan`; every later one only re-resolves the
+    maxima found there (`track_maxima`), its base state started from the nearest Gamma's; `scan0`
+    (an adaptive scan at a nearby Gamma already done) replaces that first full scan.
     Returns (gamma_c or None, q_m at gamma_c or None, list of (Gamma, sigma_max, q_m) evaluated)."""
     evals = []
     memo: dict = {}
+    state = {"scan": scan0, "bases": {}}
+    use_track = adaptive and refine
 
     def f(g):
         if g in memo:
             return memo[g]
-        s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs,
-                       refine=refine, check_resolution=check_resolution)
-        evals.append((g, s.sigma_max, s.q_max))
-        memo[g] = s.sigma_max
-        return s.sigma_max
+        near = min(state["bases"], key=lambda x: abs(x - g)) if state["bases"] else None
+        y0 = None if near is None else state["bases"][near]
+        if use_track and state["scan"] is not None:
+            bs = base_state(model.with_(gamma=float(g)), nz, nsteps=nsteps, cfl=cfl, y_init=y0,
+                            check_resolution=check_resolution)
+            smax, qm = track_maxima(bs, state["scan"], q_tol=q_tol)
+        else:
+            s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs, y_init=y0,
+                           refine=refine, check_resolution=check_resolution, adaptive=adaptive, q_tol=q_tol)
+            bs, smax, qm = s.base, s.sigma_max, s.q_max
+            state["scan"] = s.refined
+        state["bases"][g] = bs.y0
+        evals.append((g, smax, qm))
+        memo[g] = smax - level
+        return memo[g]
 
     flo, fhi = f(lo), f(hi)
     if flo * fhi > 0:
@@ -195,3 +226,194 @@ def find_gamma_c(model: ModelA, nz: int, lo: float, hi: float, *, nsteps=None, c
     gc = brentq(f, lo, hi, xtol=xtol)
     qm = min(evals, key=lambda e: abs(e[0] - gc))[2]
     return float(gc), float(qm), evals
+
+
+# ----------------------------------------------------------------------------------------------
+# adaptive q refinement: resolve the narrow resonance tongues of the horizontal sound wave
+
+def branch_of(mu: complex) -> int:
+    """+1 / -1: the dominant multiplier is real positive / negative; 0: it is one of a complex pair."""
+    mu = complex(mu)
+    if abs(mu.imag) <= REAL_TOL * abs(mu):
+        return 1 if mu.real > 0 else -1
+    return 0
+
+
+def resonances(model: ModelA, qmin: float, qmax: float) -> np.ndarray:
+    """q_n = n/(2c) in [qmin, qmax]: a horizontal sound wave of frequency c q completes n/2 cycles per
+    drive period, so its multiplier pair meets the real axis (phase 0 or pi) and may split into a
+    real pair, one of them less damped: a resonance tongue. c = sqrt(P'(mean density)) (sqrt(T) when b = 0)."""
+    c = math.sqrt(model.T) / (1.0 - model.b * model.mean_density)
+    n = np.arange(max(1, math.ceil(2.0 * c * qmin)), math.floor(2.0 * c * qmax) + 1)
+    return n / (2.0 * c)
+
+
+@dataclass
+class QSample:
+    q: float
+    sigma: float
+    mu: complex        # dominant multiplier
+    branch: int        # branch_of(mu)
+    phase: float       # |arg mu| in [0, pi]
+    vector: np.ndarray
+    matvecs: int
+
+
+def sample_q(base: BaseState, q: float, v0=None, tol: float = 1e-7) -> QSample:
+    r = floquet(base, float(q), k=2, v0=v0, tol=tol, ncv=6)
+    mu = complex(r.multipliers[0])
+    return QSample(float(q), r.sigma, mu, branch_of(mu), abs(cmath.phase(mu)), r.vector, r.matvecs)
+
+
+@dataclass
+class QScan:
+    """Samples of sigma_eff(q), sorted by q, with the global and the interior maximum."""
+    samples: list
+    sigma_max: float
+    q_max: float
+    interior_max: float | None   # largest local maximum away from the scan bounds (None if there is none)
+    q_interior: float | None
+    resonances: np.ndarray
+    matvecs: int
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([getattr(s, name) for s in self.samples])
+
+
+def _turning_points(S: list) -> list:
+    """Indices i of complex samples where the pair's phase |arg mu| turns (a local minimum towards 0 or a
+    maximum towards pi): the pair may meet the real axis between S[i-1] and S[i+1]."""
+    out = []
+    for i in range(1, len(S) - 1):
+        a, m, b = S[i - 1], S[i], S[i + 1]
+        if a.branch == m.branch == b.branch == 0 and (m.phase <= min(a.phase, b.phase) or m.phase >= max(a.phase, b.phase)):
+            out.append(i)
+    return out
+
+
+def _local_maxima(S: list) -> list:
+    return [i for i in range(1, len(S) - 1) if S[i].sigma >= S[i - 1].sigma and S[i].sigma >= S[i + 1].sigma]
+
+
+def _midpoints(S: list, q_tol: float, sigma_jump: float, margin: float, dq_phase: float) -> list:
+    """q values to add. Only intervals wider than q_tol whose larger sigma is within `margin` of the best
+    are refined: those wider than dq_phase (the sound wave's phase would advance by more than pi/2, so
+    a turn of the phase could hide inside), those holding a branch change (a tongue edge or a change of
+    the dominant mode) or a sigma jump, those beside a phase turning point (where the pair may meet
+    the real axis: a possible tongue) and those beside the best interior maximum."""
+    best = max(s.sigma for s in S)
+    live = [max(S[i].sigma, S[i + 1].sigma) >= best - margin and S[i + 1].q - S[i].q > q_tol
+            for i in range(len(S) - 1)]
+    want = set()
+    for i in range(len(S) - 1):
+        a, b = S[i], S[i + 1]
+        if b.q - a.q > dq_phase or a.branch != b.branch or abs(a.sigma - b.sigma) > sigma_jump:
+            want.add(i)
+    for i in _turning_points(S):
+        want.update((i - 1, i))
+    peaks = _local_maxima(S)
+    if peaks:  # the best interior maximum (a maximum on a bound needs no neighbours)
+        i = max(peaks, key=lambda i: S[i].sigma)
+        want.update((i - 1, i))
+    return sorted(0.5 * (S[i].q + S[i + 1].q) for i in want if live[i])
+
+
+def _nearest_vector(S: list, q: float):
+    return min(S, key=lambda s: abs(s.q - q)).vector if S else None
+
+
+def _vertex(S: list, i: int) -> float | None:
+    """Vertex of the parabola through samples i-1, i, i+1 (same branch), or None."""
+    a, m, b = S[i - 1], S[i], S[i + 1]
+    if not (a.branch == m.branch == b.branch):
+        return None
+    d1, d2 = (m.sigma - a.sigma) / (m.q - a.q), (b.sigma - m.sigma) / (b.q - m.q)
+    curv = (d2 - d1) / (b.q - a.q)
+    if curv >= 0:
+        return None
+    qv = 0.5 * (a.q + m.q) - d1 / (2.0 * curv)
+    return qv if a.q < qv < b.q else None
+
+
+def sound_speed_max(base: BaseState) -> float:
+    """Largest isothermal sound speed sqrt(P'(rho)) met in the base state (sqrt(T) when b = 0)."""
+    m = base.model
+    rho = float(np.max(base.stages[:, 0, :base.grid.nz])) if base.stages is not None else m.mean_density
+    return math.sqrt(m.T) / (1.0 - m.b * rho)
+
+
+def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: int = 12, *, q_tol: float = 2e-3,
+                  sigma_jump: float = 0.01, margin: float = 0.05, max_evals: int = 150, tol: float = 1e-7,
+                  seeds=(), v0=None) -> QScan:
+    """sigma_eff on [qmin, qmax], refined until no tongue wider than q_tol can hide between samples.
+
+    Seeds: nq uniform q, every resonance q_n = n/(2c) (`resonances`) and `seeds`. Then, wherever sigma
+    is within `margin` of the best, intervals are halved (down to q_tol) as `_midpoints` asks: the
+    spacing is brought below pi/2 of sound-wave phase (1/(4 c_max)), so every turn of the dominant
+    pair's phase towards 0 or pi shows as a turning point of the samples and is bisected, and tongue
+    edges, sigma jumps and the maxima are resolved. Each local maximum then gets one sample at its
+    parabolic vertex. Assumption: a tongue rises less than `margin` above the pair beside it
+    (measured: <= 0.02 at T = R = 10, Gamma = 1.2-1.5). v0: start vector of the first sample."""
+    res = resonances(base.model, qmin, qmax)
+    dq_phase = 1.0 / (4.0 * sound_speed_max(base))
+    q0 = set(np.linspace(qmin, qmax, nq).tolist()) | set(res.tolist()) | {float(q) for q in seeds if qmin <= q <= qmax}
+    S = []
+    nmv = 0
+
+    def add(qs):
+        nonlocal nmv
+        for q in sorted(qs):
+            if len(S) >= max_evals or any(abs(s.q - q) < 1e-12 for s in S):
+                continue
+            smp = sample_q(base, q, v0=_nearest_vector(S, q) if S else v0, tol=tol)
+            nmv += smp.matvecs
+            S.append(smp)
+        S.sort(key=lambda s: s.q)
+
+    add(q0)
+    while len(S) < max_evals:
+        mids = _midpoints(S, q_tol, sigma_jump, margin, dq_phase)
+        if not mids:
+            break
+        add(mids)
+    best = max(x.sigma for x in S)
+    add([qv for qv in (_vertex(S, i) for i in _local_maxima(S) if S[i].sigma >= best - margin) if qv is not None])
+    sig = np.array([s.sigma for s in S])
+    ib = int(np.argmax(sig))
+    peaks = _local_maxima(S)
+    ip = max(peaks, key=lambda i: S[i].sigma) if peaks else None
+    return QScan(S, float(sig[ib]), S[ib].q, None if ip is None else S[ip].sigma, None if ip is None else S[ip].q,
+                 res, nmv)
+
+
+def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01) -> tuple[float, float]:
+    """(sigma_max, q_max) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
+
+    Candidates: the global maximum of prev and every local maximum within `margin` of it. Each is
+    re-sampled at q_c and q_c +- q_tol (a bound candidate at q_c and its inner neighbour) and, when the
+    middle is still the highest on one branch, at the parabolic vertex; otherwise a small adaptive
+    scan on q_c +- 8 q_tol finds where it went."""
+    S, best = prev.samples, prev.sigma_max
+    lo, hi = S[0].q, S[-1].q
+    cands = sorted({prev.q_max} | {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin})
+    out = []
+    for qc in cands:
+        v0 = min(S, key=lambda s: abs(s.q - qc)).vector
+        qs = [q for q in (qc - q_tol, qc, qc + q_tol) if lo <= q <= hi]
+        loc = []
+        for q in qs:
+            loc.append(sample_q(base, q, v0=v0))
+            v0 = loc[-1].vector
+        i = int(np.argmax([x.sigma for x in loc]))
+        on_bound = qc in (lo, hi) and loc[i].q == qc
+        if on_bound:
+            out.append((loc[i].sigma, loc[i].q))
+            continue
+        qv = _vertex(loc, 1) if len(loc) == 3 and i == 1 else None
+        if qv is not None:
+            loc.append(sample_q(base, qv, v0=loc[1].vector))
+            out.append(max((x.sigma, x.q) for x in loc))
+            continue
+        a = adaptive_scan(base, max(lo, qc - 8 * q_tol), min(hi, qc + 8 * q_tol), 5, q_tol=q_tol, v0=v0)
+        out.append((a.sigma_max, a.q_max))
+    return max(out)
