@@ -22,7 +22,7 @@ from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
 # HDF5 filter of the per-frame position/velocity datasets. None (no compression), by measurement
-# (tests/bench_cg.py, frames with LIGGGHTS' 6 significant digits): gzip-1+shuffle stores 0.905 of the
+# (tests/coarse_grain/bench_cg.py, frames with LIGGGHTS' 6 significant digits): gzip-1+shuffle stores 0.905 of the
 # raw size and lzf+shuffle 0.95, but reading a frame costs 6.9x more CPU with either (298 and 304 us
 # against 43 us for 2018 grains); no filter also keeps the file readable by any HDF5 tool.
 FRAME_COMPRESSION: dict = {}

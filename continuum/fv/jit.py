@@ -9,7 +9,7 @@ Two things stand in the way, and `kernel_eos` removes both:
    another entry. `kernel_eos` sets the uuid to "module.qualname:sha1(source)", so the index
    key is the same in every process, and an edited law gets a new key (numba's own cache
    checks only the kernel's file, and would serve stale code after a change in the model file).
-   Tested: tests/test_continuum_kernels.py.
+   Tested: tests/continuum/test_continuum_kernels.py.
 2. A law compiled with numba's default error model raises on a division by zero, i.e. a branch
    in every cell that keeps LLVM from vectorising the loops around it. The kernels get their own
    copy compiled with error_model="numpy" (IEEE inf/NaN, which the state scan reports). That copy

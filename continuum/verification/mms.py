@@ -4,7 +4,7 @@ Exact fields are sums of separable sine/cosine products, so every derivative is
 exact; the velocity vanishes on all four walls (no slip) while ρ has non-zero
 normal gradients there (tests the wall-pressure extrapolation). The source
 S = ∂tU + ∇·F − (body force) − (viscous term) is added at cell centres in every
-stage. Used by tests/test_continuum_mms.py and the benchmark.
+stage. Used by tests/continuum/test_continuum_mms.py and the benchmark.
 """
 from __future__ import annotations
 

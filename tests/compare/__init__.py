@@ -1,0 +1,1 @@
+"""Tests of fit, comparison, report, campaign and sweeps."""

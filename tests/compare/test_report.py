@@ -1,0 +1,114 @@
+"""`granconv report`: self-contained HTML with embedded figures, rendered in headless Chromium."""
+import base64
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+
+import h5py
+import numpy as np
+import pytest
+
+from compare.comparison.cli import compare_run
+from granconv.case import case_config, validate
+
+from tests.helpers.cli import assert_one_line_error, run_cli
+from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
+
+
+def _case_dir(root, name, height_mm, fit=False, stability=False):
+    case = small_case(box={"height_mm": height_mm}, fill={"layers": height_mm * 0.6})
+    case = validate({**case_config(case), "name": name})
+    d = root / name
+    d.mkdir()
+    write_case_toml(d / "case.toml", case)
+    g = continuum_grid(case, 24, int(24 * height_mm / 30))
+    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
+    write_roll_bed(d / "solution_A.h5", case, g, stage="solve", seed=2, shift=1)
+    write_roll_bed(d / "solution_B.h5", case, g, stage="solve", seed=3, n_rolls=4)
+    if stability:
+        with h5py.File(d / "stability_A.h5", "w") as f:
+            q = np.linspace(0.05, 1.5, 30)
+            f["q"] = q
+            f["gamma"] = np.array([1.05, 1.2])
+            f["sigma_eff"] = np.array([-0.05 - 0.1 * (q - 0.4) ** 2, 0.02 - 0.1 * (q - 0.4) ** 2])
+            f["gamma_c"] = 1.12
+            f["q_m"] = 0.4
+    if fit:
+        p = {"value": 9.5, "stderr": 0.2, "stderr_bootstrap": 0.3}
+        meth = {"params": {"T": p, "R": {"value": 11.0, "stderr": 0.5, "stderr_bootstrap": 0.4}}, "misfit": 0.1,
+                "wall_time_s": 0.2, "converged": True, "message": "ok"}
+        bad = {**meth, "converged": False, "message": "least_squares did not converge (max evaluations)"}
+        fields_hash = h5py.File(d / "fields.h5", "r").attrs["input_hash"]
+        (d / "fit_A.json").write_text(json.dumps({
+            "stage": "fit", "model": "A", "case_name": name, "fields_input_hash": fields_hash, "input_hash": "h",
+            "methods": {"equation": meth, "forward": bad}, "best_method": "equation", "best": meth["params"],
+            "converged": True, "all_converged": False}))
+    compare_run(d, quiet=True)
+    return d
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """A two-case sweep directory and its report, rendered once for the module."""
+    base = tmp_path_factory.mktemp("report")
+    root = base / "sweep"
+    root.mkdir()
+    _case_dir(root, "square", 45.0, fit=True, stability=True)
+    _case_dir(root, "tall", 80.0)
+    out = base / "rep"
+    p = run_cli("report", root, "--out", out)
+    return root, out, p
+
+
+def test_report_html_is_self_contained(rendered):
+    root, out, p = rendered
+    assert p.returncode == 0, p.stderr
+    index = out / "index.html"
+    assert str(index.resolve()) in p.stdout
+    text = index.read_text()
+    imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', text)
+    assert len(imgs) >= 4  # two cases, rolls vs aspect, fit params, sigma_eff
+    assert all(base64.b64decode(i)[:8] == b"\x89PNG\r\n\x1a\n" for i in imgs)
+    assert not re.search(r'src="(?!data:)', text)  # nothing external
+    assert "not converged" in text and "square" in text and "tall" in text
+    assert (out / "fields_square.png").exists() and (out / "rolls_vs_aspect.png").exists()
+    assert (out / "sigma_eff_square.png").exists()
+
+
+def test_report_renders_in_chromium(rendered, tmp_path):
+    root, out, p = rendered
+    assert p.returncode == 0, p.stderr
+    shot = tmp_path / "shot.png"
+    prof = tempfile.mkdtemp()
+    subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={prof}", f"--screenshot={shot}", "--window-size=1400,2000",
+                    f"file://{(out / 'index.html').resolve()}"], capture_output=True, timeout=120, cwd=tmp_path)
+    shutil.rmtree(prof, ignore_errors=True)
+    import matplotlib.image as mpimg
+    img = mpimg.imread(shot)[..., :3]
+    assert img.shape[0] >= 1900 and img.shape[1] >= 1300
+    nonwhite = np.mean(np.any(img < 0.95, axis=-1))
+    assert nonwhite > 0.2 and img.std() > 0.1  # header, tables and figures drawn, not a blank page
+
+
+def test_report_bad_input(tmp_path):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    _case_dir(sweep, "tall", 60.0)
+    assert_one_line_error(run_cli("report", tmp_path / "missing"), "not a directory")
+    (tmp_path / "emptydir").mkdir()
+    assert_one_line_error(run_cli("report", tmp_path / "emptydir"), "no case.toml")
+    (sweep / "tall" / "compare.json").unlink()
+    out = tmp_path / "rep2"
+    assert_one_line_error(run_cli("report", sweep, "--out", out), "compare.json", "granconv compare")
+    assert not out.exists()  # nothing written when an input is unusable
+
+
+def test_report_stale_compare_is_refused(tmp_path):
+    d = _case_dir(tmp_path, "square", 45.0)
+    case = validate({**case_config(small_case(box={"height_mm": 45.0}, fill={"layers": 27.0})), "name": "square"})
+    write_roll_bed(d / "fields.h5", case, continuum_grid(case, 24, 36), err=1e-3, seed=7)  # new fields, old compare.json
+    assert_one_line_error(run_cli("report", d, "--out", tmp_path / "r"), "compare.json", "other fields")

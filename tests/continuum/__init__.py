@@ -1,0 +1,1 @@
+"""Tests of the continuum models, solver, Floquet stability and verification."""

@@ -1,0 +1,381 @@
+"""Continuum solver benchmark (`make bench`): speeds side by side, speed vs accuracy, stability map.
+
+Writes docs/bench/continuum.json, docs/figures/continuum_speed_accuracy.png and
+docs/figures/continuum_stability_map.png. Everything is measured in this one run;
+nothing here asserts a timing.
+"""
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granconv.case import load_case
+from granconv.errors import SolverBlowUp
+from granconv.fields import Grid
+
+from continuum.api import solve_case
+from continuum.fv.initial import initial_state
+from continuum.fv.integrators import make_integrator
+from continuum.models import get_model
+from continuum.fv.timeloop import integrate
+from continuum.fv.scheme import Scheme
+
+from tests.helpers.cli import EXAMPLES
+
+ROOT = Path(__file__).resolve().parents[2]
+REF = EXAMPLES / "paper_reference.toml"
+OUT_JSON = ROOT / "docs/bench/continuum.json"
+FIG = ROOT / "docs/figures"
+pytestmark = pytest.mark.bench
+
+
+def _best(f, reps=5, inner=None):
+    """Best-of-reps wall time per call of f (seconds)."""
+    f()
+    if inner is None:
+        t0 = time.perf_counter()
+        f()
+        inner = max(1, int(0.05 / max(time.perf_counter() - t0, 1e-7)))
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            f()
+        best = min(best, (time.perf_counter() - t0) / inner)
+    return best
+
+
+def load_average() -> str:
+    """The 1, 5, 15 min load averages (the machine is shared: every speed is read with them)."""
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+
+
+def triad_bandwidth(n=50_000_000) -> float:
+    """Single-core streaming bandwidth (bytes/s) of a numba triad c = a + s·b (3 × 8 B per element)."""
+    import numba
+
+    @numba.njit(cache=False)
+    def triad(a, b, c, s):
+        for i in range(a.size):
+            c[i] = a[i] + s * b[i]
+
+    a, b = np.random.rand(n), np.random.rand(n)
+    c = np.empty_like(a)
+    t = _best(lambda: triad(a, b, c, 3.0), reps=7, inner=1)
+    return 24.0 * n / t
+
+
+def _tmin(f, reps):
+    """Least wall time of `reps` single calls (the least disturbed call on a shared machine)."""
+    f()
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _moving_state(m, grid, case):
+    U = initial_state(m, grid, float(case["derived"]["mean_density"]), 0.05)
+    U[1] += 0.1 * U[0] * np.sin(np.linspace(0, 6, grid.nx))[None, :]
+    U[2] += 0.05 * U[0]
+    return U
+
+
+STAGE_VARIANTS = (("fused", "numba", 1), ("fused 2 cores", "numba", 2), ("operators (old path)", "numba-ops", 1),
+                  ("numpy reference", "numpy", 1))
+
+
+def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
+    """One SSP-RK3 stage (fluxes + viscous + RK combination), cell-stages/s, all variants interleaved."""
+    rows = []
+    for n in sizes:
+        m = get_model(model, case)
+        grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
+        U = _moving_state(m, grid, case)
+        out = np.empty_like(U)
+        calls = {}
+        for label, backend, threads in STAGE_VARIANTS:
+            sch = Scheme(m, grid, backend=backend, threads=threads)
+            calls[label] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
+        best = {k: math.inf for k in calls}
+        for _ in range(rounds):
+            for k, f in calls.items():
+                best[k] = min(best[k], _tmin(f, reps if "numpy" not in k else max(5, reps // 10)))
+        sp = {k: n * n / t for k, t in best.items()}
+        rows.append({"model": model, "n": n, "cell_stages_per_s": sp,
+                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
+                     "fused_over_numpy": sp["fused"] / sp["numpy reference"],
+                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
+    return rows
+
+
+def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
+    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved."""
+    rows = []
+    for n in sizes:
+        m = get_model(model, case)
+        grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
+        U = _moving_state(m, grid, case)
+        calls = {}
+        for label, backend, threads in STAGE_VARIANTS[:3]:
+            sch = Scheme(m, grid, backend=backend, threads=threads)
+            st = make_integrator("explicit", sch)
+            dt = 0.5 * st.dt_allowed(sch.scan(U)[0])
+            calls[label] = (lambda sch=sch, st=st, dt=dt: sch.scan(st.step(U, 1.0, dt)))
+        best = {k: math.inf for k in calls}
+        for _ in range(rounds):
+            for k, f in calls.items():
+                best[k] = min(best[k], _tmin(f, max(3, reps * 128 * 128 // (n * n))))
+        sp = {k: n * n / t for k, t in best.items()}
+        rows.append({"model": model, "n": n, "cell_steps_per_s": sp,
+                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
+                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
+    return rows
+
+
+STARTUP = r"""
+import sys, time
+t0 = time.perf_counter()
+from granconv.case import load_case
+from continuum.api import build
+from continuum.fv.initial import initial_state
+t1 = time.perf_counter()
+case = load_case(sys.argv[1])
+m, grid, scheme, stepper = build(case, sys.argv[2], nx=32, nz=32, integrator="explicit")
+U = initial_state(m, grid, float(case["derived"]["mean_density"]))
+t2 = time.perf_counter()
+rate = scheme.scan(U)[0]
+U = stepper.step(U, 0.0, stepper.dt_allowed(rate))
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def startup(model="A", repeats=3):
+    """A new process: imports, case + model + grid + initial state, first step (kernels from the disk cache)."""
+    import subprocess
+    import sys
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    best = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r0 = os.times()
+        res = subprocess.run([sys.executable, "-c", STARTUP, str(REF), model], env=env, capture_output=True,
+                             text=True, check=True)
+        r1 = os.times()
+        wall = time.perf_counter() - t0
+        imp, setup, first = map(float, res.stdout.split())
+        row = {"process_wall_s": wall, "process_cpu_s": (r1.children_user - r0.children_user)
+               + (r1.children_system - r0.children_system), "imports_s": imp, "setup_s": setup,
+               "first_step_s": first}
+        if best is None or row["process_cpu_s"] < best["process_cpu_s"]:
+            best = row
+    return best
+
+
+def speed_accuracy(case):
+    """Error against the finest run (192², explicit) vs wall time, first cycle of the paper case at Γ = 1.2."""
+    kw = dict(cycles=1, average_cycles=1, overrides={"continuum.phase_bins": 16})
+    ref = solve_case(case, "A", nx=192, nz=192, integrator="explicit", **kw)
+
+    def restrict(f, n):
+        k = f.shape[-1] // n
+        s = f.shape[:-2] + (n, k, n, k)
+        return f.reshape(s).mean(axis=(-1, -3))
+
+    rows = []
+    for integ in ("explicit", "imex"):
+        for n in (24, 48, 96):
+            for cfl in ((0.4,) if integ == "explicit" else (0.4, 0.8)):
+                o = dict(kw["overrides"], **{"continuum.cfl": cfl})
+                sol = solve_case(case, "A", nx=n, nz=n, integrator=integ, cycles=1, average_cycles=1, overrides=o)
+                err = {}
+                for var in ("rho", "jz", "jx"):
+                    r = restrict(ref.phase[var], n)
+                    err[var] = float(np.mean(np.abs(sol.phase[var] - r)) / np.mean(np.abs(ref.phase[var])))
+                psi_r = float(np.max(np.abs(ref.cycle_mean["psi"])))
+                rows.append({"integrator": integ, "n": n, "cfl": cfl, "wall_s": sol.stats["wall_s"],
+                             "steps": sol.stats["steps"], "err_rho": err["rho"], "err_jz": err["jz"],
+                             "err_jx": err["jx"],
+                             "circulation": float(np.max(np.abs(sol.cycle_mean["psi"]))), "circulation_ref": psi_r})
+    return rows, {"n": 192, "wall_s": ref.stats["wall_s"], "steps": ref.stats["steps"]}
+
+
+def largest_stable_dt(case, integrator, n=24, cycles=1.0, lo=1e-3, hi=0.3, iters=6):
+    """Bisection (in log dt) for the largest fixed step that survives `cycles` without blow-up."""
+    m = get_model("A", case)
+    grid = Grid(case["derived"]["continuum_width"], case["derived"]["continuum_height"], n, n)
+    sch = Scheme(m, grid)
+    st = make_integrator(integrator, sch)
+    U0 = initial_state(m, grid, case["derived"]["mean_density"])
+
+    def stable(dt):
+        try:
+            r = integrate(sch, st, U0, cycles=cycles, average_cycles=0, phase_bins=4, dt_fixed=dt, cfl_hard=math.inf)
+        except SolverBlowUp as e:
+            return False, str(e)
+        v = np.max(np.abs(r.U[1:] / r.U[0]))
+        return bool(v < 50.0), f"max|v| = {v:.3g}"
+
+    ok, _ = stable(lo)
+    if not ok:
+        return None, "unstable at the smallest step"
+    why = ""
+    for _ in range(iters):
+        mid = math.sqrt(lo * hi)
+        ok, msg = stable(mid)
+        if ok:
+            lo = mid
+        else:
+            hi, why = mid, msg
+    return lo, why
+
+
+def stability_map(case):
+    from continuum.api import apply_overrides
+    rows = []
+    rho_top = None
+    scans = [("T", "continuum.T", [2.0, 5.0, 10.0, 20.0, 50.0]),
+             ("R", "continuum.R", [0.1, 0.3, 1.0, 3.0, 10.0, 100.0]),
+             ("gamma", "drive.gamma", [0.0, 1.2, 3.0, 6.0]),
+             ("b_rho_max", "continuum.b", [0.0, 0.5, 0.8, 0.9, 0.95])]
+    for label, key, vals in scans:
+        for v in vals:
+            val = v
+            if label == "b_rho_max":  # b chosen so that b·ρ_max(initial) = v
+                if rho_top is None:
+                    m0 = get_model("A", case)
+                    g0 = Grid(case["derived"]["continuum_width"], case["derived"]["continuum_height"], 24, 24)
+                    rho_top = float(initial_state(m0, g0, case["derived"]["mean_density"])[0].max())
+                val = v / rho_top
+            c = apply_overrides(case, {key: val})
+            for integ in ("explicit", "imex"):
+                dt, why = largest_stable_dt(c, integ)
+                rows.append({"param": label, "value": v, "integrator": integ, "dt_max": dt, "failure": why})
+    return rows
+
+
+def plot_speed_accuracy(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    for integ, cfl, mk in (("explicit", 0.4, "o-"), ("imex", 0.4, "s-"), ("imex", 0.8, "^-")):
+        sel = [r for r in rows if r["integrator"] == integ and r["cfl"] == cfl]
+        for a, var in zip(ax, ("err_rho", "err_jz")):
+            a.loglog([r["wall_s"] for r in sel], [r[var] for r in sel], mk, label=f"{integ}, cfl {cfl}")
+            for r in sel:
+                a.annotate(f"{r['n']}²", (r["wall_s"], r[var]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    for a, var in zip(ax, ("rho", "jz")):
+        a.set_xlabel("wall time [s] (1 cycle, 1 core, shared machine)")
+        a.set_ylabel(f"relative L1 error of phase-resolved {var} vs 192²")
+        a.legend(fontsize=8)
+        a.grid(True, which="both", alpha=0.3)
+    fig.suptitle("Model A, paper case (T = R = 10, L = 10, Γ = 1.2): speed vs accuracy")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_stability_map(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+    params = ["T", "R", "gamma", "b_rho_max"]
+    names = {"T": "T", "R": "R", "gamma": "Γ", "b_rho_max": "b·ρmax (initial)"}
+    fig, ax = plt.subplots(1, 4, figsize=(15, 3.8))
+    for a, p in zip(ax, params):
+        for integ, mk in (("explicit", "o-"), ("imex", "s-")):
+            sel = [r for r in rows if r["param"] == p and r["integrator"] == integ]
+            x = [r["value"] for r in sel]
+            y = [r["dt_max"] if r["dt_max"] else np.nan for r in sel]
+            a.plot(x, y, mk, label=integ)
+            for xi, yi, r in zip(x, y, sel):  # how the first unstable step failed
+                f = r["failure"]
+                code = ("ρ≤0" if "rho <= 0" in f else "ρ≥1/b" if "1/b" in f else "NaN" if "NaN" in f
+                        else "CFL" if "CFL" in f else "|v|" if "max|v|" in f else "")
+                a.annotate(code, (xi, yi), fontsize=6, xytext=(2, -9 if integ == "explicit" else 4),
+                           textcoords="offset points")
+        a.set_yscale("log")
+        if p in ("T", "R"):
+            a.set_xscale("log")
+            vals = sorted({r["value"] for r in rows if r["param"] == p})
+            a.set_xticks(vals, [f"{v:g}" for v in vals])
+            a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        a.set_xlabel(names[p])
+        a.set_ylabel("largest stable fixed dt (24², 1 cycle)")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle("Stability map: largest stable fixed step per integrator (others at the paper case); "
+                 "labels: how the first unstable step failed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def roofline(stage_rows, bw):
+    """Fraction of the streaming roofline: a fused stage moves ≥ 72 B per cell (read Us, U0; write out)."""
+    bound = bw / 72.0
+    return [{"model": r["model"], "n": r["n"], "roofline_cell_stages_per_s": bound,
+             "fused_fraction_of_roofline": r["cell_stages_per_s"]["fused"] / bound} for r in stage_rows]
+
+
+def print_side_by_side(res):
+    print(f"\nload average {res['machine']['load_before']} -> {res['machine']['load_after']}, "
+          f"triad {res['machine']['triad_GB_s']:.2f} GB/s")
+    for r in res["stages"]:
+        sp = r["cell_stages_per_s"]
+        print(f"  stage {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
+              + f" | fused/old {r['fused_over_old']:.2f}x, fused/numpy {r['fused_over_numpy']:.1f}x, "
+              f"2 cores/1 {r['two_cores_over_one']:.2f}x")
+    for r in res["roofline"]:
+        print(f"  roofline {r['model']} {r['n']}²: fused at {100 * r['fused_fraction_of_roofline']:.0f} % of "
+              f"{r['roofline_cell_stages_per_s']:.3g} cell-stages/s")
+    for r in res["steps"]:
+        sp = r["cell_steps_per_s"]
+        print(f"  explicit step {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
+              + f" | fused/old {r['fused_over_old']:.2f}x, 2 cores/1 {r['two_cores_over_one']:.2f}x")
+    for k, v in res["startup"].items():
+        print(f"  start-up {k}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
+
+
+def speed_side_by_side(case):
+    """Everything speed, in one interleaved run: stages, steps, 2 cores, roofline, start-up."""
+    machine = {"cpu_count": os.cpu_count(), "load_before": load_average()}
+    bw = triad_bandwidth()
+    machine["triad_GB_s"] = bw / 1e9
+    stages = stage_speeds(case, "A") + stage_speeds(case, "B")
+    steps = step_speeds(case, "A") + step_speeds(case, "B", sizes=(128, 256))
+    start = {"A": startup("A"), "B": startup("B")}
+    machine["load_after"] = load_average()
+    res = {"machine": machine, "stages": stages, "roofline": roofline(stages, bw), "steps": steps,
+           "startup": start}
+    print_side_by_side(res)
+    return res
+
+
+def test_bench_continuum():
+    case = load_case(REF)
+    t0 = time.perf_counter()
+    res = speed_side_by_side(case)
+    sa, sa_ref = speed_accuracy(case)
+    smap = stability_map(case)
+    res.update({"speed_accuracy": sa, "speed_accuracy_ref": sa_ref, "stability_map": smap,
+                "bench_wall_s": time.perf_counter() - t0})
+    OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
+    OUT_JSON.write_text(json.dumps(res, indent=2) + "\n")
+    FIG.mkdir(parents=True, exist_ok=True)
+    plot_speed_accuracy(sa, FIG / "continuum_speed_accuracy.png")
+    plot_stability_map(smap, FIG / "continuum_stability_map.png")
+    print_side_by_side(res)
+    for r in sa:
+        print(r)
+    for r in smap:
+        print(r)

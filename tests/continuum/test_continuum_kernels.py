@@ -1,0 +1,109 @@
+"""The compiled finite-volume kernels: cached on disk across processes, any model file's pressure law."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granconv.fields import Grid
+
+from continuum.fv.scheme import Scheme
+from continuum.verification.mms import mms_case
+
+ROOT = Path(__file__).resolve().parents[2]
+
+PROBE = textwrap.dedent("""
+    import json, sys
+    import numba
+    import numpy as np
+    sys.path.insert(0, sys.argv[1])
+    import law_c
+    from continuum.fv import kernels_numba as kn
+    from continuum.models.base import eos_isothermal
+    r = np.full((4, 5), 0.5); z = np.zeros((4, 5)); u, w, c = z.copy(), z.copy(), z.copy()
+    out = {}
+    for name, law in (("isothermal", eos_isothermal), ("new_law", law_c.eos)):
+        kn.primitives(kn.kernel_eos(law), r, z, z, u, w, c, np.array([2.0, 0.5]))
+        out[name] = float(c[0, 0])
+    st = kn.primitives.stats
+    print(json.dumps({"c": out, "hits": sum(st.cache_hits.values()), "misses": sum(st.cache_misses.values())}))
+""")
+
+LAW_C = textwrap.dedent("""
+    import numba
+
+    @numba.njit(cache=True)
+    def eos(rho, p):
+        return p[0] * rho * rho, 2.0 * p[0] * rho
+""")
+
+
+def _probe(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"),
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path)], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
+    """Dispatcher-typed pressure laws do not defeat cache=True: the second process compiles nothing."""
+    (tmp_path / "law_c.py").write_text(LAW_C)
+    first = _probe(tmp_path)
+    second = _probe(tmp_path)
+    assert first["misses"] == 2 and first["hits"] == 0, first
+    assert second["misses"] == 0 and second["hits"] == 2, second
+    # a law from a new file works without touching the kernels: c² = 2 p0 ρ; isothermal c² = T/(1 − bρ)²
+    assert abs(second["c"]["new_law"] - (2 * 2.0 * 0.5) ** 0.5) < 1e-14
+    assert abs(second["c"]["isothermal"] - (2.0 / (1 - 0.25) ** 2) ** 0.5) < 1e-14
+
+
+def test_a_changed_law_recompiles(tmp_path):
+    """The kernel's cache entry is keyed by the law's source: editing the law is not served stale code."""
+    (tmp_path / "law_c.py").write_text(LAW_C)
+    _probe(tmp_path)
+    (tmp_path / "law_c.py").write_text(LAW_C.replace("2.0 * p[0] * rho", "4.0 * p[0] * rho"))
+    again = _probe(tmp_path)
+    assert again["misses"] == 1 and again["hits"] == 1, again
+    assert abs(again["c"]["new_law"] - (4 * 2.0 * 0.5) ** 0.5) < 1e-14
+
+
+@pytest.mark.parametrize("periodic,nx,nz", [(False, 7, 5), (False, 16, 13), (True, 9, 6), (True, 1, 9)])
+@pytest.mark.parametrize("chi", [0.0, 0.7])
+def test_fused_stage_equals_the_numpy_reference(periodic, nx, nz, chi):
+    """One RK stage (fluxes, walls/periodic, body force, viscous incl. χ, source): fused = ops = numpy to round-off."""
+    model, _, _ = mms_case(chi=chi)
+    grid = Grid(2.0, 1.0, nx, nz)
+    rng = np.random.default_rng(nx * nz)
+    Us = np.stack([1 + 0.3 * rng.random((nz, nx)), rng.normal(size=(nz, nx)), rng.normal(size=(nz, nx))])
+    U0 = Us + 0.1 * rng.normal(size=Us.shape)
+    S = rng.normal(size=Us.shape)
+    outs = {}
+    for backend, threads in (("numpy", 1), ("numba-ops", 1), ("numba", 1), ("numba", 2)):
+        sch = Scheme(model, grid, periodic=periodic, backend=backend, threads=threads)
+        sch.forcing = lambda t, U, out: out.__iadd__(S * (1.0 + t))
+        out = np.empty_like(Us)
+        sch.stage(U0, Us, out, 0.3, 0.01, 1.0, 2.0, 3.0, True)
+        outs[(backend, threads)] = out
+    ref = outs[("numpy", 1)]
+    for key, out in outs.items():
+        assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref)), key
+
+
+def test_fused_scan_matches_the_operator_scan():
+    model, _, _ = mms_case()
+    grid = Grid(2.0, 1.0, 8, 6)
+    rng = np.random.default_rng(3)
+    U = np.stack([0.5 + rng.random((6, 8)), rng.normal(size=(6, 8)), rng.normal(size=(6, 8))])
+    fused, ops = Scheme(model, grid), Scheme(model, grid, backend="numba-ops")
+    assert fused.scan(U)[1:] == ops.scan(U)[1:]
+    assert abs(fused.scan(U)[0] - ops.scan(U)[0]) <= 1e-15 * ops.scan(U)[0]
+    for k, i, value, code in ((2, 3, -0.1, 2), (4, 1, np.nan, 1), (1, 5, 1.0 / model.b, 3)):
+        V = U.copy()
+        V[0, k, i] = value
+        assert fused.scan(V)[1:] == (k, i, code) == ops.scan(V)[1:]

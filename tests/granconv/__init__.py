@@ -1,0 +1,1 @@
+"""Tests of the shared core and every CLI's bad-input handling."""

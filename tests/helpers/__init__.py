@@ -1,0 +1,1 @@
+"""Functions shared by the tests (fixtures live in tests/conftest.py); no tests here."""
