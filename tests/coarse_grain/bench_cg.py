@@ -3,13 +3,12 @@
 Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, its 64 x 64
 continuum grid), Lucy w = 2 d (cut-off 4 d), the six deposited fields of the pipeline
 (volume, mass flux, momentum flux). Writes docs/bench/cg.json and prints the numbers.
-Collected through tests/test_cg_bench.py (pytest only collects test_*.py files).
+Collected by pytest as a bench_*.py file (pyproject.toml, python_files).
 """
 import json
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -10,7 +10,6 @@ Twins: fields made by a forward model with known coefficients are fitted back.
     scheme; the covariance/bootstrap errors do not contain this bias (see docs/compare.md).
 """
 import json
-from types import SimpleNamespace
 
 import numpy as np
 import pytest

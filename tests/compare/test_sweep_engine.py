@@ -314,8 +314,11 @@ def test_sigkill_at_arbitrary_points_then_resume_gives_identical_results(tmp_pat
                 break
             time.sleep(0.1)
         assert not tagged_pids(out), "stage processes outlived the killed sweep"
-        assert_no_partial_visible(out)
         s = run_cli("sweep", "--status", out)
+        if not out.exists():  # killed before it made its output directory (a slow start on a loaded machine)
+            assert s.returncode == 2 and "not found" in s.stderr, s.stderr
+            continue
+        assert_no_partial_visible(out)
         if (out / "sweep_state.json").exists():
             assert s.returncode == 0 and "interrupted" in s.stdout, s.stdout
         else:                 # killed before it wrote anything but the case files

@@ -1,10 +1,8 @@
 """The horizontally uniform bouncing state of model A (1D column of the 2D solver): grid convergence."""
-import math
-
 import numpy as np
 import pytest
 
-from continuum.verification.bouncing_convergence import restrict, run
+from continuum.verification.bouncing_convergence import run
 
 from tests.helpers.cli import EXAMPLES
 

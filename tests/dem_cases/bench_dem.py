@@ -20,8 +20,7 @@ import pytest
 
 from tests.helpers.cli import ROOT, run_cli
 
-pytestmark = [pytest.mark.bench,
-              pytest.mark.skipif(shutil.which("liggghts") is None, reason="LIGGGHTS not installed")]
+pytestmark = pytest.mark.bench
 
 RESULTS: dict = {}
 OUT = ROOT / "docs" / "bench" / "dem.json"

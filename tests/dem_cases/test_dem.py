@@ -6,7 +6,6 @@ killed run with its rerun).
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -22,7 +21,6 @@ from tests.helpers.cli import EXAMPLES, ROOT, assert_one_line_error, run_cli
 from tests.helpers.dem import TINY, tiny_case
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
-needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS not installed (make setup)")
 
 
 # ---------------------------------------------------------------- pure pieces
@@ -122,7 +120,6 @@ def runs(tmp_path_factory):
     return out
 
 
-@needs_liggghts
 def test_particles_h5_layout_and_grain_count(runs):
     case, d, _ = runs["box"]
     with h5py.File(d / "particles.h5") as f:
@@ -151,7 +148,6 @@ def test_particles_h5_layout_and_grain_count(runs):
     assert rad.std() > 0
 
 
-@needs_liggghts
 def test_lab_plate_motion_has_requested_amplitude_and_frequency(runs):
     from scipy.optimize import curve_fit
 
@@ -167,7 +163,6 @@ def test_lab_plate_motion_has_requested_amplitude_and_frequency(runs):
     assert abs(w - 1.0) < 0.01, w  # ω = 1 in paper units: the requested 25 Hz
 
 
-@needs_liggghts
 def test_h5md_opens_in_mdanalysis_with_the_same_positions(runs):
     import MDAnalysis as mda
 
@@ -183,7 +178,6 @@ def test_h5md_opens_in_mdanalysis_with_the_same_positions(runs):
         assert ts.data["phase"] == phase[k]
 
 
-@needs_liggghts
 def test_vectorised_reader_equals_mdanalysis_on_the_same_dump(runs):
     from dem_cases.dumpread import read_dump, read_dump_mdanalysis
 
@@ -200,7 +194,6 @@ def test_vectorised_reader_equals_mdanalysis_on_the_same_dump(runs):
     assert np.array_equal(ours.col("radius"), rad)
 
 
-@needs_liggghts
 def test_box_and_lab_frames_agree_on_the_tiny_case(runs):
     """Same settled packing, same walls; the bed's centre of mass vs phase must match across frames."""
     com = {}
@@ -222,7 +215,6 @@ def test_box_and_lab_frames_agree_on_the_tiny_case(runs):
     assert dz.max() < 0.3 * d, dz
 
 
-@needs_liggghts
 def test_contacts_recorded_and_balance_the_weight_at_rest(runs):
     _, d, _ = runs["box"]
     with h5py.File(d / "particles.h5") as f:
@@ -245,7 +237,6 @@ def test_contacts_recorded_and_balance_the_weight_at_rest(runs):
     assert (dist <= np.array([r[a] + r[b] for a, b in zip(i, j)]) * 1.001).all()  # branch = touching centres
 
 
-@needs_liggghts
 def test_up_to_date_output_is_skipped(runs, tmp_path):
     case, d, _ = runs["box"]
     before = (d / "particles.h5").stat().st_mtime_ns
@@ -284,7 +275,6 @@ def _vibrating(dem: Path) -> bool:
     return log.is_file() and "GRANCONV_STAGE vibrate" in log.read_text(errors="replace")
 
 
-@needs_liggghts
 @pytest.mark.parametrize("when", ["early", "after_checkpoints"])
 def test_killed_run_leaves_no_readable_output_and_rerun_completes(tmp_path, when):
     """SIGKILL mid-vibration: no particles.h5; the rerun restarts cleanly (no checkpoint yet) or resumes."""
@@ -305,7 +295,6 @@ def test_killed_run_leaves_no_readable_output_and_rerun_completes(tmp_path, when
         assert f["particles/all/id"].shape == (200,)
 
 
-@needs_liggghts
 def test_too_large_timestep_is_a_one_line_blow_up(tmp_path):
     text = TINY.format(frame="box", cycles=2, contacts="false").replace(
         "phases_per_cycle = 8", "phases_per_cycle = 8\ntimestep_fraction = 2.0")

@@ -5,7 +5,6 @@ about 1.5–2 minutes of LIGGGHTS on one core.
 """
 from __future__ import annotations
 
-import shutil
 
 import h5py
 import numpy as np
@@ -27,8 +26,7 @@ def _record(key, value):
     RECORD.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(RECORD, data)
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(shutil.which("liggghts") is None, reason="LIGGGHTS not installed")]
+pytestmark = pytest.mark.slow
 
 
 def _case(tmp, frame, gamma=3.0):

@@ -6,9 +6,8 @@ run directory, and nothing that existed before changed (SHA-256 of every file in
 sandbox, before and after). The sandbox holds the inputs, a run directory with files
 from an "earlier run", and the working directory of the command.
 
-Entries for a stage whose CLI module is not in this build are skipped with the reason
-"stage X not landed" and run by themselves once it lands. Config files are data: one
-entry checks that a sweep value that looks like code is rejected, never evaluated.
+Config files are data: one entry checks that a sweep value that looks like code is
+rejected, never evaluated.
 """
 from __future__ import annotations
 
@@ -31,15 +30,11 @@ from tests.helpers.cli import EXAMPLES, assert_one_line_error, run_cli
 DEFAULT = EXAMPLES / "default.toml"
 
 
-def landed(module: str) -> bool:
+def installed(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
     except ModuleNotFoundError:
         return False
-
-
-def needs(stage: str, module: str):
-    return pytest.mark.skipif(not landed(module), reason=f"stage {stage} not landed ({module} missing)")
 
 
 # ---------------------------------------------------------------- the harness
@@ -230,7 +225,7 @@ def test_sweep_scheduler_unreachable(sb):
              allowed=sb.run)
 
 
-@pytest.mark.skipif(landed("dask_jobqueue"), reason="dask-jobqueue is installed: --scheduler slurm is usable")
+@pytest.mark.skipif(installed("dask_jobqueue"), reason="dask-jobqueue is installed: --scheduler slurm is usable")
 def test_sweep_slurm_without_jobqueue(sb):
     sb.check(["sweep", sb.sweep(""), "--out", sb.run / "s", "--scheduler", "slurm"], "dask-jobqueue",
              allowed=sb.run)
@@ -307,7 +302,6 @@ def _path_without_liggghts(tmp: Path) -> str:
     return str(b)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_liggghts_missing_from_path(sb, tmp_path):
     env = {"PATH": _path_without_liggghts(tmp_path), "GRANCONV_LIGGGHTS": ""}
     sb.check(["dem", DEFAULT, "--out", sb.run], "LIGGGHTS", "not found", env=env, allowed=sb.run)
@@ -320,28 +314,23 @@ def test_sweep_liggghts_missing_from_path(sb, tmp_path):
     sb.check(["sweep", sb.sweep(""), "--out", sb.run / "s"], "LIGGGHTS", "not found", env=env)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_bad_gamma(sb):
     text = DEFAULT.read_text().replace("gamma = 3.0", "gamma = -2.0")
     sb.check(["dem", sb.file("neg.toml", text), "--out", sb.run], "drive.gamma", "-2", allowed=sb.run)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_np_zero(sb):
     sb.check(["dem", DEFAULT, "--out", sb.run, "--np", "0"], "--np", allowed=sb.run)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_empty_case(sb):
     sb.check(["dem", sb.file("empty.toml", ""), "--out", sb.run], "empty", allowed=sb.run)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_full_disk(sb, tiny_disk):
     sb.check(["dem", DEFAULT, "--out", tiny_disk / "case"], "no space left", allowed=tiny_disk)
 
 
-@needs("dem", "dem_cases.cli")
 def test_dem_truncated_dump(sb):
     """LIGGGHTS 'finished' but its dump is cut mid-frame: ingest refuses it, particles.h5 never appears."""
     from dem_cases import generate as gen
@@ -414,19 +403,16 @@ def _other_case() -> dict:
 
 # ---------------------------------------------------------------- cg
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_empty_particles(sb):
     p = sb.file("particles.h5", b"")
     sb.check(["cg", p, "--out", sb.run / "fields.h5"], "particles.h5", "empty", allowed=sb.run)
 
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_corrupt_hdf5(sb):
     p = sb.file("particles.h5", b"\x89HDF\r\n\x1a\n" + os.urandom(3000))
     sb.check(["cg", p, "--out", sb.run / "fields.h5"], "particles.h5", allowed=sb.run)
 
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_truncated_particles(sb):
     full = sb.inp / "full.h5"
     _particles(full, load_case(DEFAULT))
@@ -436,7 +422,6 @@ def test_cg_truncated_particles(sb):
     sb.check(["cg", p, "--out", sb.run / "fields.h5"], "particles.h5", allowed=sb.run)
 
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_not_h5md(sb):
     p = sb.inp / "particles.h5"
     with atomic_h5(p, input_hash="e" * 64, case=case_config(load_case(DEFAULT)), stage="dem") as f:
@@ -444,14 +429,12 @@ def test_cg_not_h5md(sb):
     sb.check(["cg", p, "--out", sb.run / "fields.h5"], "particles.h5", allowed=sb.run)
 
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_nan_positions(sb):
     p = sb.inp / "particles.h5"
     _particles(p, load_case(DEFAULT), nan=True)
     sb.check(["cg", p, "--out", sb.run / "fields.h5", "--transient-cycles", "0"], "particles.h5", allowed=sb.run)
 
 
-@needs("cg", "coarse_grain.cli")
 def test_cg_bad_grid_option(sb):
     p = sb.inp / "particles.h5"
     _particles(p, load_case(DEFAULT))
@@ -460,30 +443,25 @@ def test_cg_bad_grid_option(sb):
 
 # ---------------------------------------------------------------- solve / stability
 
-@needs("solve", "continuum.cli")
 @pytest.mark.parametrize("model", ["A", "B"])
 def test_solve_bad_gamma(sb, model):
     text = DEFAULT.read_text().replace("gamma = 3.0", "gamma = inf")
     sb.check(["solve", model, sb.file("inf.toml", text), "--out", sb.run], "drive.gamma", allowed=sb.run)
 
 
-@needs("solve", "continuum.cli")
 def test_solve_unknown_model(sb):
     sb.check(["solve", "C", DEFAULT, "--out", sb.run], "'C'", allowed=sb.run)
 
 
-@needs("solve", "continuum.cli")
 def test_solve_grid_zero(sb):
     sb.check(["solve", "A", DEFAULT, "--out", sb.run, "--nx", "0"], "--nx", allowed=sb.run)
 
 
-@needs("solve", "continuum.cli")
 def test_solve_model_b_beta(sb):
     text = DEFAULT.read_text() + "\n[model_b]\nbeta = 1.5\n"
     sb.check(["solve", "B", sb.file("beta.toml", text), "--out", sb.run], "model_b.beta", allowed=sb.run)
 
 
-@needs("stability", "continuum.floquet.cli")
 def test_stability_negative_T(sb):
     text = DEFAULT.read_text().replace("T = 10.0", "T = -10.0")
     sb.check(["stability", "A", sb.file("negT.toml", text), "--out", sb.run], "continuum.T", allowed=sb.run)
@@ -491,7 +469,6 @@ def test_stability_negative_T(sb):
 
 # ---------------------------------------------------------------- fit
 
-@needs("fit", "compare.fit.cli")
 def test_fit_fields_from_another_case(sb):
     f = sb.inp / "fields.h5"
     _fields(f, _other_case())
@@ -499,13 +476,11 @@ def test_fit_fields_from_another_case(sb):
     assert not (sb.run / "fit_A.json").exists()
 
 
-@needs("fit", "compare.fit.cli")
 def test_fit_corrupt_fields(sb):
     f = sb.file("fields.h5", os.urandom(2048))
     sb.check(["fit", "A", f, "--case", DEFAULT, "--out", sb.run / "fit_A.json"], "fields.h5", allowed=sb.run)
 
 
-@needs("fit", "compare.fit.cli")
 def test_fit_unknown_model(sb):
     f = sb.inp / "fields.h5"
     _fields(f, load_case(DEFAULT))
@@ -526,25 +501,21 @@ def _run_dir(sb, case_for_solutions: dict | None = None, skip: str = "") -> Path
     return d
 
 
-@needs("compare", "compare.comparison.cli")
 def test_compare_missing_stage(sb):
     d = _run_dir(sb, skip="solution_B.h5")
     sb.check(["compare", d], "solution_B.h5", allowed=sb.run)
 
 
-@needs("compare", "compare.comparison.cli")
 def test_compare_solution_from_another_case(sb):
     d = _run_dir(sb, case_for_solutions=_other_case())
     sb.check(["compare", d], "solution_", allowed=sb.run)
     assert not (d / "compare.json").exists()
 
 
-@needs("report", "compare.report.cli")
 def test_report_run_dir_missing(sb):
     sb.check(["report", sb.run / "nowhere", "--out", sb.run / "report"], "nowhere", allowed=sb.run)
 
 
-@needs("report", "compare.report.cli")
 def test_report_without_compare(sb):
     d = _run_dir(sb)
     sb.check(["report", d, "--out", sb.run / "report"], "compare.json", allowed=sb.run)
