@@ -1,4 +1,4 @@
-"""Manufactured solution for model B (helper for tests/test_model_b*.py and the slow checks).
+"""Manufactured solution for model B (helper for tests/continuum/test_model_b*.py and the slow checks).
 
 Exact fields on [0, W] × [0, H] with no-slip walls (v = 0 on all four walls, sine modes so
 the odd ghost cells are exact to third order):
