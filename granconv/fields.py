@@ -22,7 +22,6 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import scipy.fft
 
 from granconv.artifacts import open_artifact
 from granconv.errors import InputError
@@ -223,6 +222,8 @@ def stream_function(jx: np.ndarray, jz: np.ndarray, grid: Grid) -> tuple[np.ndar
     kz = np.arange(1, nz + 1)
     lam = (-(2 * np.sin(np.pi * kz / (2 * nz)) / dz) ** 2)[:, None] + \
           (-(2 * np.sin(np.pi * kx / (2 * nx)) / dx) ** 2)[None, :]
+    import scipy.fft  # here, not at module level: 0.3 s of start-up for every stage that only reads fields
+
     psi = scipy.fft.idstn(scipy.fft.dstn(rhs, type=2) / lam, type=2)
     div = np.gradient(jx, dx, axis=1) + np.gradient(jz, dz, axis=0)
     scale = np.sqrt(np.mean(djx_dz**2 + djz_dx**2)) + 1e-300

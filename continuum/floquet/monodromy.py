@@ -286,7 +286,8 @@ def _turning_points(S: list) -> list:
     out = []
     for i in range(1, len(S) - 1):
         a, m, b = S[i - 1], S[i], S[i + 1]
-        if a.branch == m.branch == b.branch == 0 and (m.phase <= min(a.phase, b.phase) or m.phase >= max(a.phase, b.phase)):
+        turn = m.phase <= min(a.phase, b.phase) or m.phase >= max(a.phase, b.phase)
+        if a.branch == m.branch == b.branch == 0 and turn:
             out.append(i)
     return out
 
@@ -389,13 +390,16 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
 def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01) -> tuple[float, float]:
     """(sigma_max, q_max) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
 
-    Candidates: the global maximum of prev and every local maximum within `margin` of it. Each is
-    re-sampled at q_c and q_c +- q_tol (a bound candidate at q_c and its inner neighbour) and, when the
-    middle is still the highest on one branch, at the parabolic vertex; otherwise a small adaptive
-    scan on q_c +- 8 q_tol finds where it went."""
+    Candidates: the global maximum of prev and every local maximum (or falling end) within `margin`
+    of it. Each is re-sampled at q_c and q_c +- q_tol (a bound candidate at q_c and its inner
+    neighbour) and, when the middle is still the highest on one branch, at the parabolic vertex;
+    otherwise a small adaptive scan on q_c +- 8 q_tol finds where it went."""
     S, best = prev.samples, prev.sigma_max
     lo, hi = S[0].q, S[-1].q
-    cands = sorted({prev.q_max} | {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin})
+    ends = [S[0].q] if S[0].sigma >= S[1].sigma else []
+    ends += [S[-1].q] if S[-1].sigma >= S[-2].sigma else []
+    cands = sorted({prev.q_max} | {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin}
+                   | {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin})
     out = []
     for qc in cands:
         v0 = min(S, key=lambda s: abs(s.q - qc)).vector

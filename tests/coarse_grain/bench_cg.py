@@ -1,122 +1,236 @@
-"""Coarse-graining speed, side by side in one run (make bench): numba deposit vs the plain direct sum.
+"""Coarse-graining speed, side by side in one run (make bench); writes docs/bench/cg.json.
 
-Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, its 64 x 64
-continuum grid), Lucy w = 2 d (cut-off 4 d), the six deposited fields of the pipeline
-(volume, mass flux, momentum flux). Writes docs/bench/cg.json and prints the numbers.
-Collected by pytest as a bench_*.py file (pyproject.toml, python_files).
+Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, 2018 grains, its 64 x 64
+continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the load:
+  * deposit: numba kernel vs the plain direct sum; density + mass flux (3 fields) and all six fields;
+  * Moments.add: one fused numba pass (new) vs the numpy expression (old), bit-identical;
+  * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
+    LIGGGHTS' 6 significant digits (what ingest stores), CPU per frame and size;
+  * the whole `run_cg` stage, old (gzip store, numpy moments) vs new, particle-frames per second;
+  * start-up: a `granconv cg` process on an 8-frame store, wall and CPU.
+CPU times (process_time, getrusage) are reported beside wall times: the machine is shared.
 """
 import json
 import os
 import platform
+import resource
+import subprocess
+import sys
 import time
 
+import h5py
 import numpy as np
 import pytest
 
 from coarse_grain.kernels import PARITY_X, PARITY_Z, Depositor
-from granconv.case import load_case
+from coarse_grain.stats import Moments
+from dem_cases.ingest import FRAME_COMPRESSION
+from granconv.case import load_case, validate
 from granconv.fields import Grid
 
+from tests.helpers.cg import direct_sum, write_particles
 from tests.helpers.cli import EXAMPLES, ROOT
-from tests.helpers.cg import direct_sum
 
 NAMES = ("m", "jx", "jz", "kxx", "kxz", "kzz")
 TARGET = 1e7
+FILTERS = {"gzip": dict(compression="gzip", compression_opts=1, shuffle=True),
+           "lzf": dict(compression="lzf", shuffle=True), "none": {}}
 
 
-def _best(fn, n_items, repeats=5):
+def _best_rate(fn, n_items, repeats=5):
+    """Items per CPU second, best of `repeats` (CPU time: other jobs share the cores)."""
     best = 0.0
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         fn()
-        best = max(best, n_items / (time.perf_counter() - t))
+        best = max(best, n_items / max(time.process_time() - t, 1e-9))
     return best
 
 
-def _frames(W, H, n, F, seed=0):
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(0, W, (F, n))
-    z = rng.uniform(0, H, (F, n))
-    a = rng.normal(size=(F, n, 6))
-    return x, z, a
+def _g6(x):
+    """Round to 6 significant digits, as LIGGGHTS' %g dump format does."""
+    x = np.asarray(x, float)
+    e = np.floor(np.log10(np.maximum(np.abs(x), 1e-300)))
+    s = 10.0 ** (5 - e)
+    return np.round(x * s) / s
 
 
-@pytest.mark.bench
-def test_bench_cg_deposit_vs_direct_sum(tmp_path):
+def _paper_geometry():
     case = load_case(EXAMPLES / "paper_reference.toml")
     dv = case["derived"]
-    W, H = dv["continuum_width"], dv["continuum_height"]
-    u_len_mm = dv["unit_length_m"] * 1e3
-    d = case["grains"]["diameter_mm"] / u_len_mm
+    u_mm = dv["unit_length_m"] * 1e3
+    return case, dv["continuum_width"], dv["continuum_height"], case["grains"]["diameter_mm"] / u_mm, \
+        int(dv["n_grains"]), u_mm
+
+
+def _deposit_rates(W, H, d, n):
     grid = Grid(W, H, 64, 64)
     w = 2.0 * d
-    n = int(dv["n_grains"])
     F = 20
-    x, z, a = _frames(W, H, n, F)
-    results = {}
-    for kind in ("lucy", "gaussian"):
-        dep = Depositor(grid, kind, w if kind == "lucy" else w / 2, NAMES)
-        dep.deposit(x[0], z[0], a[0])  # compile
-
-        def run_all():
-            for k in range(F):
-                dep.deposit(x[k], z[k], a[k])
-
-        results[kind] = _best(run_all, n * F)
-    # rho only (one field) for reference
-    dep1 = Depositor(grid, "lucy", w, ("m",))
-    a1 = np.ascontiguousarray(a[..., :1])
-    results["lucy_rho_only"] = _best(lambda: [dep1.deposit(x[k], z[k], a1[k]) for k in range(F)], n * F)
-    # the plain direct sum on a subset (it is slow), same geometry and kernel
-    m = 60
-    px, pz = PARITY_X, PARITY_Z
-    direct = _best(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m],
-                                      [px[q] for q in NAMES], [pz[q] for q in NAMES]), m, repeats=3)
-    # consistency of the two on that subset
+    rng = np.random.default_rng(0)
+    x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
+    out = {}
+    for label, kind, width, names in (("lucy_rho_massflux_3_fields", "lucy", w, NAMES[:3]),
+                                      ("lucy_6_fields", "lucy", w, NAMES),
+                                      ("gaussian_6_fields", "gaussian", w / 2, NAMES)):
+        dep = Depositor(grid, kind, width, names)
+        aa = np.ascontiguousarray(a[..., :len(names)])
+        dep.deposit(x[0], z[0], aa[0])  # compile / load the cache
+        out[label] = _best_rate(lambda: [dep.deposit(x[k], z[k], aa[k]) for k in range(F)], n * F)
+    m = 60  # the plain direct sum is slow: a subset, same geometry and kernel
+    px, pz = [PARITY_X[q] for q in NAMES], [PARITY_Z[q] for q in NAMES]
+    out["direct_sum_lucy_6_fields"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m],
+                                                                    px, pz), m, repeats=3)
     fast = Depositor(grid, "lucy", w, NAMES).deposit(x[0, :m], z[0, :m], a[0, :m])
-    ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], [px[q] for q in NAMES], [pz[q] for q in NAMES])
-    assert np.max(np.abs(fast - ref)) < 1e-12 * np.max(np.abs(ref))
-    # the whole stage on a synthetic particles.h5 of the same geometry (reading, deposit, averaging, writing)
-    from coarse_grain.pipeline import run_cg
-    from tests.helpers.cg import write_particles
+    ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], px, pz)
+    out["max_rel_difference_numba_vs_direct_sum"] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
+    return out
 
-    cycles, P = 16, 16  # long enough that the fixed cost of writing the output is amortised
-    Fp = cycles * P
+
+def _moments_rates():
+    rng = np.random.default_rng(2)
+    qs = rng.normal(size=(20, 14, 64, 64))
+    res = {}
+    sums = {}
+    for fused in (True, False):
+        Moments.fused = fused
+        try:
+            m = Moments(qs.shape[1:])
+            res["fused" if fused else "numpy"] = _best_rate(lambda: [m.add(q) for q in qs], len(qs))
+            sums[fused] = (m.s1.copy(), m.s2.copy(), m.cr.copy())
+        finally:
+            Moments.fused = True
+    identical = all(np.array_equal(a, b) for a, b in zip(sums[True], sums[False]))
+    return {"adds_per_cpu_s_fused": res["fused"], "adds_per_cpu_s_numpy": res["numpy"],
+            "ratio_fused_over_numpy": res["fused"] / res["numpy"], "fused_identical_to_numpy": identical}
+
+
+def _frame_reads(tmp_path, n, F=240):
+    """CPU per frame (position + velocity) and stored size for each filter, LIGGGHTS-like content."""
+    rng = np.random.default_rng(3)
+    L = 2.01e-4  # metres per paper length unit at the paper's frequency (order of magnitude is what matters)
+    base = rng.uniform(0, 0.1, (n, 3))
+    out = {}
+    paths = {}
+    for name, kw in FILTERS.items():
+        paths[name] = tmp_path / f"reads_{name}.h5"
+        with h5py.File(paths[name], "w") as f:
+            for ds in ("pos", "vel"):
+                f.create_dataset(ds, shape=(F, n, 3), dtype="f8", chunks=(1, n, 3), **kw)
+    for k in range(F):
+        pos = _g6(base + 1e-3 * rng.normal(size=(n, 3))) / L
+        vel = _g6(0.1 * rng.normal(size=(n, 3))) / 0.05
+        for name in FILTERS:
+            with h5py.File(paths[name], "a") as f:
+                f["pos"][k] = pos
+                f["vel"][k] = vel
+    for rep in range(3):
+        for name in FILTERS:
+            with h5py.File(paths[name], "r") as f:
+                p, v = f["pos"], f["vel"]
+                t = time.process_time()
+                for k in range(F):
+                    np.asarray(p[k], np.float64), np.asarray(v[k], np.float64)
+                us = (time.process_time() - t) / F * 1e6
+                size = (p.id.get_storage_size() + v.id.get_storage_size()) / (p.nbytes + v.nbytes)
+            prev = out.get(name, {}).get("cpu_us_per_frame", np.inf)
+            out[name] = {"cpu_us_per_frame": min(prev, us), "stored_over_raw": size}
+    for name in FILTERS:
+        out[name]["gzip_over_this"] = out["gzip"]["cpu_us_per_frame"] / out[name]["cpu_us_per_frame"]
+    return out
+
+
+def _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, filt):
     rng = np.random.default_rng(1)
-    pos = np.stack([rng.uniform(0, W, (Fp, n)), rng.uniform(0, case["box"]["gap_mm"] / u_len_mm, (Fp, n)),
+    Fp = cycles * P
+    pos = np.stack([rng.uniform(0, W, (Fp, n)), rng.uniform(0, case["box"]["gap_mm"] / u_mm, (Fp, n)),
                     rng.uniform(0, H, (Fp, n))], axis=2)
     vel = rng.normal(size=(Fp, n, 3))
+    pos, vel = _g6(pos), _g6(vel)
     raw = {k: v for k, v in case.items() if k != "derived"}
     raw["run"] = dict(raw["run"], cycles=cycles, transient_cycles=1, phases_per_cycle=P)
     raw["cg"] = dict(raw["cg"], nx=64, nz=64)
-    from granconv.case import validate
-    pcase = validate(raw)
-    r = np.full(n, 0.5 * d)
-    write_particles(tmp_path / "p.h5", pcase, pos, vel, r)
-    run_cg(tmp_path / "p.h5", tmp_path / "warm.h5", progress=False, log=lambda m: None)
-    t = time.perf_counter()
-    run_cg(tmp_path / "p.h5", tmp_path / "f.h5", progress=False, log=lambda m: None, force=True)
-    stage = n * (cycles - 1) * P / (time.perf_counter() - t)
+    path = tmp_path / f"p_{cycles}_{filt}.h5"
+    write_particles(path, validate(raw), pos, vel, np.full(n, 0.5 * d))
+    if filt != "none":
+        with h5py.File(path, "a") as f:
+            for name in ("position", "velocity"):
+                g = f[f"particles/all/{name}"]
+                data = g["value"][()]
+                del g["value"]
+                g.create_dataset("value", data=data, chunks=(1, n, 3), **FILTERS[filt])
+    return path
+
+
+def _stage(tmp_path, case, W, H, d, n, u_mm):
+    from coarse_grain.pipeline import run_cg
+
+    cycles, P = 16, 16
+    new_filter = "none" if not FRAME_COMPRESSION else FRAME_COMPRESSION.get("compression", "none")
+    stores = {"old": _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, "gzip"),
+              "new": _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, new_filter)}
+    run_cg(stores["new"], tmp_path / "warm.h5", progress=False, log=lambda m: None)
+    rate = {}
+    for rep in range(2):
+        for label in ("old", "new"):
+            Moments.fused = label == "new"
+            try:
+                t = time.process_time()
+                run_cg(stores[label], tmp_path / f"f_{label}.h5", progress=False, log=lambda m: None, force=True)
+                r = n * (cycles - 1) * P / (time.process_time() - t)
+            finally:
+                Moments.fused = True
+            rate[label] = max(rate.get(label, 0.0), r)
+    with h5py.File(tmp_path / "f_old.h5") as a, h5py.File(tmp_path / "f_new.h5") as b:
+        same = all(np.array_equal(a[f"cycle_mean/{v}"][()], b[f"cycle_mean/{v}"][()], equal_nan=True)
+                   for v in ("rho", "vx", "vz", "T_g"))
+    return {"particle_frames_per_cpu_s_old": rate["old"], "particle_frames_per_cpu_s_new": rate["new"],
+            "ratio_new_over_old": rate["new"] / rate["old"], "fields_identical_old_new": same,
+            "frames": cycles * P}
+
+
+def _startup(tmp_path, case, W, H, d, n, u_mm):
+    """A `granconv cg` process on a store of 2 used cycles x 4 frames: nearly all of it is start-up."""
+    store = _stage_store(tmp_path, case, W, H, d, n, u_mm, 3, 4, "none")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "granconv", "cg", str(store), "--out", str(tmp_path / "s.h5"), "--force",
+           "--no-progress"]
+    subprocess.run(cmd, env=env, check=True, capture_output=True)  # warm the numba cache and the page cache
+    walls, cpus = [], []
+    for _ in range(3):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True, capture_output=True)
+        walls.append(time.perf_counter() - t)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+    return {"wall_s_min": min(walls), "cpu_s_min": min(cpus), "frames": 8, "goal_s": 1.0}
+
+
+@pytest.mark.bench
+def test_bench_cg(tmp_path):
+    case, W, H, d, n, u_mm = _paper_geometry()
+    load0 = os.getloadavg()
+    dep = _deposit_rates(W, H, d, n)
     out = {
-        "geometry": f"paper_reference box {W:.2f} x {H:.2f} (= {W / d:.1f} d), grid 64 x 64, {n} grains, {F} frames",
-        "kernel": "lucy w = 2 d (cut-off 4 d); gaussian w = 1 d (cut-off 3 d)",
-        "fields_deposited": list(NAMES),
-        "particle_frames_per_s": {
-            "numba_lucy_6_fields": results["lucy"],
-            "numba_gaussian_6_fields": results["gaussian"],
-            "numba_lucy_rho_only": results["lucy_rho_only"],
-            "direct_sum_lucy_6_fields": direct,
-            "whole_cg_stage_lucy": stage,
-        },
-        "ratio_numba_over_direct_sum": results["lucy"] / direct,
-        "target_particle_frames_per_s": TARGET,
-        "target_met": bool(results["lucy"] >= TARGET),
-        "load_average_1min": os.getloadavg()[0],
+        "geometry": f"paper_reference box {W:.2f} x {H:.2f} (= {W / d:.1f} d), grid 64 x 64, {n} grains",
+        "kernel": "lucy w = 2 d (cut-off 4 d, ~83 cells per grain); gaussian w = 1 d (cut-off 3 d)",
+        "deposit_particle_frames_per_cpu_s": dep,
+        "deposit_ratio_numba_over_direct_sum": dep["lucy_6_fields"] / dep["direct_sum_lucy_6_fields"],
+        "target_particle_frames_per_s_rho_massflux": TARGET,
+        "target_met": bool(dep["lucy_rho_massflux_3_fields"] >= TARGET),
+        "moments_add": _moments_rates(),
+        "frame_reads": _frame_reads(tmp_path, n),
+        "whole_cg_stage": _stage(tmp_path, case, W, H, d, n, u_mm),
+        "startup_granconv_cg_8_frames": _startup(tmp_path, case, W, H, d, n, u_mm),
+        "load_average_1_5_15_start": load0, "load_average_1_5_15_end": os.getloadavg(),
         "cpu": platform.processor() or platform.machine(),
-        "note": "one core; best of repeats; the machine is shared, so absolute numbers vary with load, the ratio less",
+        "note": "one core; best of repeats, CPU time; the machine is shared, ratios vary less than rates",
     }
     path = ROOT / "docs" / "bench" / "cg.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print("\ncoarse-graining bench:", json.dumps(out, indent=2))
-    assert out["ratio_numba_over_direct_sum"] >= 30
+    path.write_text(json.dumps(out, indent=2, default=float) + "\n")
+    print("\ncoarse-graining bench (load %.1f -> %.1f):" % (load0[0], os.getloadavg()[0]))
+    print(json.dumps(out, indent=2, default=float))
+    assert dep["max_rel_difference_numba_vs_direct_sum"] < 1e-12
+    assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]

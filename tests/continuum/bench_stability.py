@@ -1,7 +1,13 @@
-"""Speed of the Floquet analysis (make bench): numba kernel vs straightforward numpy, side by side,
-and the wall time of the production computations. Writes docs/bench/stability.json.
+"""Speed of the Floquet analysis (make bench), side by side in one run; writes docs/bench/stability.json.
 
-Run: pytest -m bench -s tests/continuum/bench_stability.py
+  * one period of the tangent-linear system: numba kernel vs straightforward numpy;
+  * one sigma_eff(q): ARPACK k = 3, ncv = 12 (old) vs k = 2, ncv = 6 warm-started (new, `sample_q`);
+  * max_q sigma_eff at Gamma = 1.2: the fixed 8-value grid + Brent (old) vs the adaptive scan (new),
+    with what each finds (the old grid misses the resonance tongue at sqrt(T) q = 1);
+  * a threshold search to 3 digits (brentq, xtol 2e-4) for the Gamma where max_q sigma_eff crosses
+    LEVEL: the model has no zero crossing at T = R = 10 (docs/model_a_stability.md), so a level
+    crossing stands in for Gamma_c; same code path (`find_gamma_c(level=...)`), old vs new.
+CPU times (process_time) beside wall times: the machine is shared. Run: pytest -m bench -s tests/bench_stability.py
 """
 import json
 import os
@@ -12,80 +18,91 @@ import numpy as np
 import pytest
 
 from continuum.floquet.base_state import ModelA, base_state
-from continuum.floquet.monodromy import scan_gamma, find_gamma_c, floquet
-from continuum.floquet.tangent import period_map, lin_period_numpy, unpack, nvec
+from continuum.floquet.monodromy import find_gamma_c, floquet, sample_q, scan_gamma
+from continuum.floquet.tangent import lin_period_numpy, nvec, period_map, unpack
 
 ROOT = Path(__file__).resolve().parents[2]
 REF = ModelA(T=10.0, R=10.0, H=10.0)
+NZ = 300          # production grid (converged to ~1e-3 in sigma)
+QMIN, QMAX = 0.1, 1.5
+LEVEL = -0.0335   # crossed between Gamma = 1.05 and 1.3 by both methods' max_q sigma_eff
+BRACKET = (1.05, 1.3)  # nz = 300 meets the resolution criterion up to Gamma = 1.3
 
 
 def _best(f, n=3):
     ts = []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         f()
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return min(ts)
 
 
-def _stream_bandwidth(nbytes=64 * 2**20):
-    a = np.ones(nbytes // 8)
-    b = np.empty_like(a)
-    t = _best(lambda: np.copyto(b, a), 5)
-    return 2 * a.nbytes / t  # read + write, bytes/s
+def _timed(f):
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = f()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _matvec(bs):
+    n = bs.grid.nz
+    v = np.random.default_rng(0).standard_normal(nvec(n))
+    period_map(bs, 0.4, v)  # compile / load the cache
+    t_numba = _best(lambda: period_map(bs, 0.4, v))
+    st = bs.stages[: bs.nsteps // 10]  # numpy over a tenth of the period, scaled
+    R, W, U = unpack(v, n)
+    t_np = _best(lambda: lin_period_numpy(st, n, 0.4, bs.grid.dz, REF.T, REF.b, REF.nu, REF.chi, bs.dt,
+                                          R.copy(), W.copy(), U.copy()), 2) * bs.nsteps / st.shape[0]
+    return {"matvec_numba_cpu_s": t_numba, "matvec_numpy_cpu_s": t_np, "ratio_numba_over_numpy": t_np / t_numba}
+
+
+def _one_q(bs):
+    out = {}
+    prev = sample_q(bs, 0.30)
+    for label, fn in (("old_k3_ncv12", lambda: floquet(bs, 0.31, k=3, ncv=12, v0=prev.vector)),
+                      ("new_k2_ncv6", lambda: sample_q(bs, 0.31, v0=prev.vector))):
+        r, wall, cpu = _timed(fn)
+        out[label] = {"cpu_s": cpu, "matvecs": r.matvecs, "sigma": r.sigma}
+    out["ratio_cpu_old_over_new"] = out["old_k3_ncv12"]["cpu_s"] / out["new_k2_ncv6"]["cpu_s"]
+    return out
+
+
+def _max_at_gamma():
+    old, w_old, c_old = _timed(lambda: scan_gamma(REF, 1.2, NZ, qmin=QMIN, qmax=QMAX, nq=8, adaptive=False))
+    new, w_new, c_new = _timed(lambda: scan_gamma(REF, 1.2, NZ, qmin=QMIN, qmax=QMAX, nq=8))
+    a = new.refined
+    return {"old_fixed_grid": {"sigma_max": old.sigma_max, "q_max": old.q_max, "cpu_s": c_old, "wall_s": w_old,
+                               "matvecs": old.matvecs},
+            "new_adaptive": {"sigma_max": new.sigma_max, "q_max": new.q_max, "cpu_s": c_new, "wall_s": w_new,
+                             "matvecs": new.matvecs, "samples": len(a.samples),
+                             "interior_max": a.interior_max, "q_interior": a.q_interior},
+            "sigma_max_new_minus_old": new.sigma_max - old.sigma_max}
+
+
+def _threshold_search():
+    out = {}
+    for label, adaptive in (("old_fixed_grid", False), ("new_adaptive_tracking", True)):
+        (g, qm, evals), wall, cpu = _timed(lambda: find_gamma_c(REF, NZ, *BRACKET, qmin=QMIN, qmax=QMAX, nq=8,
+                                                                  adaptive=adaptive, level=LEVEL))
+        out[label] = {"gamma_star": g, "q_m": qm, "cpu_s": cpu, "wall_s": wall, "gamma_evaluations": len(evals),
+                      "evals": evals}
+    out["ratio_cpu_old_over_new"] = out["old_fixed_grid"]["cpu_s"] / out["new_adaptive_tracking"]["cpu_s"]
+    out["goal_s"] = 30.0
+    return out
 
 
 @pytest.mark.bench
 def test_bench_stability():
-    nz = 300  # production grid (converged to ~1e-3 in sigma, docs/model_a_stability.md)
-    res = {"host_load_1min": os.getloadavg()[0], "nz": nz}
-    t0 = time.perf_counter()
-    bs = base_state(REF.with_(gamma=1.2), nz)
-    res["base_state_s"] = time.perf_counter() - t0
-    res["nsteps_per_period"] = bs.nsteps
-    n = nz
-    v = np.random.default_rng(0).standard_normal(nvec(n))
-    period_map(bs, 0.4, v)  # compile
-    t_numba = _best(lambda: period_map(bs, 0.4, v))
-    # numpy reference over a tenth of the period, scaled (same arithmetic, one vector)
-    st = bs.stages[: bs.nsteps // 10]
-    R, W, U = unpack(v, n)
-    t_np = _best(lambda: lin_period_numpy(st, n, 0.4, bs.grid.dz, REF.T, REF.b, REF.nu, REF.chi, bs.dt,
-                                          R.copy(), W.copy(), U.copy()), 2) * bs.nsteps / st.shape[0]
-    cell_stages = n * bs.nsteps * 4
-    bw = _stream_bandwidth()
-    # bytes a stage must move at least: the stored base stage (2n+1 doubles, streamed from memory);
-    # the perturbation arrays (~30 n doubles) stay in cache
-    bytes_min = bs.stages.nbytes
-    res.update({
-        "matvec_numba_s": t_numba, "matvec_numpy_s": t_np, "speedup_numba_vs_numpy": t_np / t_numba,
-        "cell_stage_updates_per_s_numba": cell_stages / t_numba, "cell_stage_updates_per_s_numpy": cell_stages / t_np,
-        "stream_bandwidth_GB_s": bw / 1e9, "bandwidth_bound_matvec_s": bytes_min / bw,
-        "matvec_over_bandwidth_bound": t_numba / (bytes_min / bw),
-    })
-    # one sigma_eff(q) (Arnoldi, cold start) and max_q at one Gamma
-    t0 = time.perf_counter()
-    r = floquet(bs, 0.4)
-    res["floquet_one_q_s"] = time.perf_counter() - t0
-    res["floquet_one_q_matvecs"] = r.matvecs
-    c0 = time.process_time()
-    s = scan_gamma(REF, 1.2, nz, qmin=0.1, qmax=1.5, nq=8)
-    res["max_sigma_at_gamma_s"] = s.seconds
-    res["max_sigma_at_gamma_cpu_s"] = time.process_time() - c0
-    res["max_sigma_at_gamma"] = s.sigma_max
-    res["q_max"] = s.q_max
-    # the Gamma_c search on the paper's bracket (result: no sign change, see docs/model_a_stability.md)
-    t0, c0 = time.perf_counter(), time.process_time()
-    gc, qm, evals = find_gamma_c(REF, nz, 1.05, 1.2, qmin=0.1, qmax=1.5, nq=8)
-    res["gamma_c_search_s"] = time.perf_counter() - t0
-    res["gamma_c_search_cpu_s"] = time.process_time() - c0  # ~ the wall time on an idle core
-    res["max_sigma_eval_cpu_s"] = res["gamma_c_search_cpu_s"] / len(evals)
-    # brentq to xtol 2e-4 on a bracket of width 0.15 takes ~6 evaluations after the two ends
-    res["projected_gamma_c_3_digits_cpu_s"] = res["max_sigma_eval_cpu_s"] * 8
-    res["gamma_c"] = gc
-    res["gamma_c_evals"] = evals
+    load0 = os.getloadavg()
+    (bs, wall, cpu) = _timed(lambda: base_state(REF.with_(gamma=1.2), NZ))
+    res = {"nz": NZ, "nsteps_per_period": bs.nsteps, "base_state_cpu_s": cpu, "base_state_wall_s": wall,
+           "matvec": _matvec(bs), "one_sigma_q": _one_q(bs), "max_sigma_at_gamma_1_2": _max_at_gamma(),
+           "threshold_search": {"level": LEVEL, "bracket": BRACKET, "xtol": 2e-4, **_threshold_search()},
+           "load_average_1_5_15_start": load0, "load_average_1_5_15_end": os.getloadavg()}
     out = ROOT / "docs" / "bench" / "stability.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2, default=float) + "\n")
+    print(f"\nstability bench (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}):")
     print(json.dumps(res, indent=2, default=float))
-    assert res["speedup_numba_vs_numpy"] > 1.0
+    assert res["matvec"]["ratio_numba_over_numpy"] > 1.0
+    assert res["max_sigma_at_gamma_1_2"]["sigma_max_new_minus_old"] >= -1e-6  # adaptive never finds less
