@@ -193,29 +193,26 @@ def find_gamma_c(model: ModelA, nz: int, lo: float, hi: float, *, nsteps=None, c
 
     `qs` fixes the q values (e.g. the side-wall modes n pi/W; `refine=False` keeps them discrete).
     adaptive: the first Gamma gets a full `adaptive_scan`; every later one only re-resolves the
-    maxima found there (`track_maxima`), its base state started from the nearest Gamma's; `scan0`
-    (an adaptive scan at a nearby Gamma already done) replaces that first full scan.
+    maxima found there (`track_maxima`); `scan0` (an adaptive scan at a nearby Gamma already done)
+    replaces that first full scan. (Base states start cold: one started from a nearby Gamma's state
+    picks a different step count, 1656 instead of 1414, and is no cheaper.)
     Returns (gamma_c or None, q_m at gamma_c or None, list of (Gamma, sigma_max, q_m) evaluated)."""
     evals = []
     memo: dict = {}
-    state = {"scan": scan0, "bases": {}}
+    state = {"scan": scan0}
     use_track = adaptive and refine
 
     def f(g):
         if g in memo:
             return memo[g]
-        near = min(state["bases"], key=lambda x: abs(x - g)) if state["bases"] else None
-        y0 = None if near is None else state["bases"][near]
         if use_track and state["scan"] is not None:
-            bs = base_state(model.with_(gamma=float(g)), nz, nsteps=nsteps, cfl=cfl, y_init=y0,
-                            check_resolution=check_resolution)
+            bs = base_state(model.with_(gamma=float(g)), nz, nsteps=nsteps, cfl=cfl, check_resolution=check_resolution)
             smax, qm = track_maxima(bs, state["scan"], q_tol=q_tol)
         else:
-            s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs, y_init=y0,
+            s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs,
                            refine=refine, check_resolution=check_resolution, adaptive=adaptive, q_tol=q_tol)
-            bs, smax, qm = s.base, s.sigma_max, s.q_max
+            smax, qm = s.sigma_max, s.q_max
             state["scan"] = s.refined
-        state["bases"][g] = bs.y0
         evals.append((g, smax, qm))
         memo[g] = smax - level
         return memo[g]
@@ -387,30 +384,36 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
                  res, nmv)
 
 
-def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01) -> tuple[float, float]:
+def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01,
+                 slack: float = 3e-3) -> tuple[float, float]:
     """(sigma_max, q_max) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
 
     Candidates: the global maximum of prev and every local maximum (or falling end) within `margin`
-    of it. Each is re-sampled at q_c and q_c +- q_tol (a bound candidate at q_c and its inner
-    neighbour) and, when the middle is still the highest on one branch, at the parabolic vertex;
-    otherwise a small adaptive scan on q_c +- 8 q_tol finds where it went."""
+    of it, the global one first. A candidate whose own q now lies more than `slack` below the best
+    found is dropped after that one sample (a maximum within q_tol of it cannot make up more than
+    about (1/2)|sigma''| q_tol^2 ~ 2e-3 here). Otherwise it is re-sampled at q_c +- q_tol (a bound
+    candidate at q_c and its inner neighbour) and, when the middle is still the highest on one
+    branch, at the parabolic vertex; if not, a small adaptive scan on q_c +- 8 q_tol finds where it went."""
     S, best = prev.samples, prev.sigma_max
     lo, hi = S[0].q, S[-1].q
-    ends = [S[0].q] if S[0].sigma >= S[1].sigma else []
-    ends += [S[-1].q] if S[-1].sigma >= S[-2].sigma else []
-    cands = sorted({prev.q_max} | {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin}
-                   | {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin})
+    ends = [] if len(S) < 2 else [S[0].q] if S[0].sigma >= S[1].sigma else []
+    ends += [S[-1].q] if len(S) >= 2 and S[-1].sigma >= S[-2].sigma else []
+    others = {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin}
+    others |= {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin}
+    cands = [prev.q_max] + sorted(others - {prev.q_max})
     out = []
     for qc in cands:
         v0 = min(S, key=lambda s: abs(s.q - qc)).vector
-        qs = [q for q in (qc - q_tol, qc, qc + q_tol) if lo <= q <= hi]
-        loc = []
-        for q in qs:
-            loc.append(sample_q(base, q, v0=v0))
-            v0 = loc[-1].vector
+        mid = sample_q(base, qc, v0=v0)
+        if out and mid.sigma < max(out)[0] - slack:
+            continue
+        loc = [mid]
+        for q in (qc - q_tol, qc + q_tol):
+            if lo <= q <= hi:
+                loc.append(sample_q(base, q, v0=mid.vector))
+        loc.sort(key=lambda x: x.q)
         i = int(np.argmax([x.sigma for x in loc]))
-        on_bound = qc in (lo, hi) and loc[i].q == qc
-        if on_bound:
+        if qc in (lo, hi) and loc[i].q == qc:   # still falling away from the bound: the bound is the maximum
             out.append((loc[i].sigma, loc[i].q))
             continue
         qv = _vertex(loc, 1) if len(loc) == 3 and i == 1 else None
@@ -418,6 +421,6 @@ def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: floa
             loc.append(sample_q(base, qv, v0=loc[1].vector))
             out.append(max((x.sigma, x.q) for x in loc))
             continue
-        a = adaptive_scan(base, max(lo, qc - 8 * q_tol), min(hi, qc + 8 * q_tol), 5, q_tol=q_tol, v0=v0)
+        a = adaptive_scan(base, max(lo, qc - 8 * q_tol), min(hi, qc + 8 * q_tol), 5, q_tol=q_tol, v0=mid.vector)
         out.append((a.sigma_max, a.q_max))
     return max(out)

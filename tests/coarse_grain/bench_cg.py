@@ -163,30 +163,33 @@ def _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, filt):
 
 
 def _stage(tmp_path, case, W, H, d, n, u_mm):
+    """run_cg on stores of 6 and 22 cycles x 16 phases: the difference is the per-frame cost (reading,
+    deposits, drift, averages), the rest the fixed cost (imports, cache loads, writing fields.h5)."""
     from coarse_grain.pipeline import run_cg
 
-    cycles, P = 16, 16
+    P = 16
     new_filter = "none" if not FRAME_COMPRESSION else FRAME_COMPRESSION.get("compression", "none")
-    stores = {"old": _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, "gzip"),
-              "new": _stage_store(tmp_path, case, W, H, d, n, u_mm, cycles, P, new_filter)}
-    run_cg(stores["new"], tmp_path / "warm.h5", progress=False, log=lambda m: None)
-    rate = {}
+    stores = {(label, c): _stage_store(tmp_path, case, W, H, d, n, u_mm, c, P, filt)
+              for label, filt in (("old", "gzip"), ("new", new_filter)) for c in (6, 22)}
+    run_cg(stores[("new", 6)], tmp_path / "warm.h5", progress=False, log=lambda m: None)
+    cpu = {}
     for rep in range(2):
-        for label in ("old", "new"):
-            Moments.fused = label == "new"
+        for key, path in stores.items():
+            Moments.fused = key[0] == "new"
             try:
                 t = time.process_time()
-                run_cg(stores[label], tmp_path / f"f_{label}.h5", progress=False, log=lambda m: None, force=True)
-                r = n * (cycles - 1) * P / (time.process_time() - t)
+                run_cg(path, tmp_path / f"f_{key[0]}_{key[1]}.h5", progress=False, log=lambda m: None, force=True)
+                cpu[key] = min(cpu.get(key, np.inf), time.process_time() - t)
             finally:
                 Moments.fused = True
-            rate[label] = max(rate.get(label, 0.0), r)
-    with h5py.File(tmp_path / "f_old.h5") as a, h5py.File(tmp_path / "f_new.h5") as b:
+    rate = {lab: n * 16 * P / (cpu[(lab, 22)] - cpu[(lab, 6)]) for lab in ("old", "new")}
+    fixed = {lab: cpu[(lab, 6)] - n * 5 * P / rate[lab] for lab in ("old", "new")}
+    with h5py.File(tmp_path / "f_old_22.h5") as a, h5py.File(tmp_path / "f_new_22.h5") as b:
         same = all(np.array_equal(a[f"cycle_mean/{v}"][()], b[f"cycle_mean/{v}"][()], equal_nan=True)
                    for v in ("rho", "vx", "vz", "T_g"))
-    return {"particle_frames_per_cpu_s_old": rate["old"], "particle_frames_per_cpu_s_new": rate["new"],
-            "ratio_new_over_old": rate["new"] / rate["old"], "fields_identical_old_new": same,
-            "frames": cycles * P}
+    return {"per_frame_particle_frames_per_cpu_s_old": rate["old"],
+            "per_frame_particle_frames_per_cpu_s_new": rate["new"], "ratio_new_over_old": rate["new"] / rate["old"], "fixed_cpu_s_old": fixed["old"],
+            "fixed_cpu_s_new": fixed["new"], "fields_identical_old_new": same}
 
 
 def _startup(tmp_path, case, W, H, d, n, u_mm):
@@ -234,3 +237,37 @@ def test_bench_cg(tmp_path):
     print(json.dumps(out, indent=2, default=float))
     assert dep["max_rel_difference_numba_vs_direct_sum"] < 1e-12
     assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]
+
+
+@pytest.mark.bench
+def test_bench_binary_dump_reader(tmp_path):
+    """LIGGGHTS binary dump (numpy.fromfile/memmap) vs MDAnalysis' text reader on the same run (item 6)."""
+    import shutil
+
+    from dem_cases.dumpread import read_dump, read_dump_binary, read_dump_mdanalysis
+
+    from .test_dumpread_binary import DECK
+
+    if shutil.which("liggghts") is None:
+        pytest.skip("liggghts not installed")
+    deck = (DECK.replace("0 0.02 0 0.02 0 0.02", "0 0.05 0 0.05 0 0.05")
+            .replace("0.002 0.018 0.002 0.018 0.003 0.018", "0.002 0.048 0.002 0.048 0.003 0.048")
+            .replace("lattice sc 0.0041", "lattice sc 0.0029").replace("run 200", "run 1000")
+            .replace("%.17g", "%.10g"))  # the template's text precision
+    (tmp_path / "in.big").write_text(deck)
+    subprocess.run(["liggghts", "-in", "in.big", "-log", "log.txt", "-echo", "none", "-nocite"], cwd=tmp_path,
+                   check=True, capture_output=True, timeout=600)
+    b = read_dump_binary(tmp_path / "dump.bin")
+    F, N = b.data.shape[:2]
+    rates = {name: _best_rate(fn, F * N, repeats=3) for name, fn in (
+        ("binary_numpy", lambda: read_dump_binary(tmp_path / "dump.bin")),
+        ("text_numpy", lambda: read_dump(tmp_path / "dump.txt")),
+        ("text_mdanalysis", lambda: read_dump_mdanalysis(tmp_path / "dump.txt")))}
+    out = {"frames": F, "atoms": N, "particle_frames_per_cpu_s": rates,
+           "ratio_binary_over_mdanalysis": rates["binary_numpy"] / rates["text_mdanalysis"],
+           "ratio_binary_over_text_numpy": rates["binary_numpy"] / rates["text_numpy"],
+           "load_average_1_5_15": os.getloadavg()}
+    path = ROOT / "docs" / "bench" / "dump_binary.json"
+    path.write_text(json.dumps(out, indent=2, default=float) + "\n")
+    print("\nbinary dump reader:", json.dumps(out, indent=2, default=float))
+    assert np.allclose(read_dump(tmp_path / "dump.txt").data, b.data, rtol=1e-9, atol=0)
