@@ -242,21 +242,15 @@ def test_bench_cg(tmp_path):
 @pytest.mark.bench
 def test_bench_binary_dump_reader(tmp_path):
     """LIGGGHTS binary dump (numpy.fromfile/memmap) vs MDAnalysis' text reader on the same run (item 6)."""
-    import shutil
-
     from dem_cases.dumpread import read_dump, read_dump_binary, read_dump_mdanalysis
 
-    from .test_dumpread_binary import DECK
+    from tests.helpers.binary_dump import DECK, run_deck
 
-    if shutil.which("liggghts") is None:
-        pytest.skip("liggghts not installed")
     deck = (DECK.replace("0 0.02 0 0.02 0 0.02", "0 0.05 0 0.05 0 0.05")
             .replace("0.002 0.018 0.002 0.018 0.003 0.018", "0.002 0.048 0.002 0.048 0.003 0.048")
             .replace("lattice sc 0.0041", "lattice sc 0.0029").replace("run 200", "run 1000")
             .replace("%.17g", "%.10g"))  # the template's text precision
-    (tmp_path / "in.big").write_text(deck)
-    subprocess.run(["liggghts", "-in", "in.big", "-log", "log.txt", "-echo", "none", "-nocite"], cwd=tmp_path,
-                   check=True, capture_output=True, timeout=600)
+    run_deck(tmp_path, deck)
     b = read_dump_binary(tmp_path / "dump.bin")
     F, N = b.data.shape[:2]
     rates = {name: _best_rate(fn, F * N, repeats=3) for name, fn in (
