@@ -22,6 +22,8 @@ from granconv.fields import Grid, stream_function, velocity, vorticity, write_gr
 from continuum.fv.initial import initial_state
 from continuum.fv.integrators import make_integrator
 from continuum.models import get_model
+from continuum.fv.accelerate import ACCELERATORS, make_accelerator
+from continuum.fv.convergence import ConvergenceJudge, Criteria, sample_stderr
 from continuum.fv.timeloop import integrate
 from continuum.fv.scheme import Scheme
 
@@ -40,6 +42,13 @@ class Solution:
     params: dict
     cycle_mean_stderr: dict = field(default_factory=dict)
     final_state: np.ndarray | None = None
+    convergence: dict = field(default_factory=dict)
+    history: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        """True when the run met a stated criterion (periodic or stationary)."""
+        return bool(self.convergence.get("converged", False))
 
     @property
     def horizontally_uniform(self) -> bool:
@@ -61,6 +70,7 @@ class Solution:
             "density_floor": float(self.params["density_floor"]),
             "psi_divergence": float(self.stats.get("psi_divergence", math.nan)),
         })
+        attrs.update(convergence_attrs(self.convergence))
         with atomic_h5(path, input_hash=input_hash, case=case_config(case), stage="solve",
                        extra_attrs=attrs) as f:
             write_grid(f, self.grid)
@@ -75,6 +85,17 @@ class Solution:
                 if name != "time":
                     write_var(f, "snapshots", name, arr, time=tt)
             f["snapshots"].attrs["phase"] = np.mod(tt, 2 * math.pi)
+            g = f.create_group("convergence")
+            for name, series in self.history.items():
+                g.create_dataset(name, data=np.asarray(series, np.float64))
+
+
+def convergence_attrs(conv: dict) -> dict:
+    """The convergence record as HDF5 root attributes (docs/formats.md, "Convergence")."""
+    out = {}
+    for k, v in conv.items():
+        out[k] = int(v) if isinstance(v, bool) else v
+    return out
 
 
 def circulation(solution: Solution) -> float:
@@ -104,19 +125,59 @@ def build(case: dict, model: str, *, nx=None, nz=None, integrator=None, backend:
     return m, grid, scheme, stepper
 
 
-def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None, nz=None, cycles=None,
-               average_cycles=None, integrator=None, progress: bool = False,
-               backend: str = "numba", dt_fixed: float | None = None,
-               column_shortcut: bool = True) -> Solution:
-    """Solve `model` ("A", "B", ...) for a validated case; returns the averaged fields and stats."""
-    case = apply_overrides(case, overrides)
-    c, d = case["continuum"], case["derived"]
+@dataclass(frozen=True)
+class RunOptions:
+    """How long a solve runs: the criteria (continuum.fv.convergence) and the averaging of `off` runs."""
+    criteria: Criteria
+    cycles: int            # off: periods integrated; otherwise the fewest periods before a stop
+    average_cycles: int    # off: last periods averaged
+    accelerator: str
+
+    @property
+    def cap(self) -> int:
+        return self.cycles if self.criteria.mode == "off" else self.criteria.max_cycles
+
+
+def run_options(case: dict, *, cycles=None, average_cycles=None, converge=None, max_cycles=None,
+                periodic_tol=None, stationary_tol=None, accelerator=None) -> RunOptions:
+    """Solve options from the case's [continuum] section and explicit values (an explicit `cycles`
+    without `converge` means a fixed-length run, converge = "off", as before the criteria existed)."""
+    c = case["continuum"]
+    mode = converge or ("off" if cycles is not None else c["converge"])
     cycles = int(cycles if cycles is not None else c["cycles"])
     avg = int(average_cycles if average_cycles is not None else min(c["average_cycles"], cycles))
+    cap = int(max_cycles if max_cycles is not None else max(c["max_cycles"], cycles))
+    if mode not in ("auto", "periodic", "stationary", "off"):
+        raise InputError(f"converge = {mode!r} is invalid; allowed: one of 'auto', 'periodic', 'stationary', 'off'")
     if cycles < 1:
         raise InputError(f"cycles = {cycles} is invalid; allowed: cycles >= 1")
     if not 1 <= avg <= cycles:
         raise InputError(f"average_cycles = {avg} is invalid; allowed: 1 <= average_cycles <= cycles ({cycles})")
+    if mode != "off" and cap < cycles:
+        raise InputError(f"max_cycles = {cap} is invalid; allowed: max_cycles >= cycles ({cycles})")
+    ptol = float(periodic_tol if periodic_tol is not None else c["periodic_tol"])
+    stol = float(stationary_tol if stationary_tol is not None else c["stationary_tol"])
+    for name, v in (("periodic_tol", ptol), ("stationary_tol", stol)):
+        if not 0 < v <= 1:
+            raise InputError(f"{name} = {v!r} is invalid; allowed: a number in (0, 1]")
+    acc = accelerator or c["accelerator"]
+    if acc not in ACCELERATORS:
+        raise InputError(f"accelerator = {acc!r} is invalid; allowed: one of {', '.join(map(repr, ACCELERATORS))}")
+    crit = Criteria(mode, cycles if mode != "off" else 1, cap, ptol, stol)
+    return RunOptions(crit, cycles, avg, acc)
+
+
+def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None, nz=None, cycles=None,
+               average_cycles=None, integrator=None, progress: bool = False,
+               backend: str = "numba", dt_fixed: float | None = None,
+               column_shortcut: bool = True, **convergence) -> Solution:
+    """Solve `model` ("A", "B", ...) for a validated case; returns the averaged fields and stats.
+
+    Runs until the case's criterion (continuum.converge) is met or max_cycles is reached; keywords
+    converge, max_cycles, periodic_tol, stationary_tol, accelerator override the case (see run_options)."""
+    case = apply_overrides(case, overrides)
+    c, d = case["continuum"], case["derived"]
+    opts = run_options(case, cycles=cycles, average_cycles=average_cycles, **convergence)
     m, grid, scheme, stepper = build(case, model, nx=nx, nz=nz, integrator=integrator, backend=backend)
     nph = int(c["phase_bins"])
     # "no more model than the scene needs": a periodic box started horizontally uniform stays so
@@ -128,29 +189,21 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
         run_scheme, run_stepper = scheme, stepper
     U0 = initial_state(m, run_scheme.grid, float(d["mean_density"]), float(c["perturbation"]),
                        periodic=run_scheme.periodic)
-    res = integrate(run_scheme, run_stepper, U0, cycles=cycles, average_cycles=avg, phase_bins=nph,
-                    dt_fixed=dt_fixed, progress=progress)
-    if column:
-        for name in ("U", "bins", "cycles_mean", "snaps"):
-            a = getattr(res, name)
-            setattr(res, name, np.repeat(a, grid.nx, axis=-1))
+    judge = ConvergenceJudge(opts.criteria, run_scheme.grid, nph)
+    off = opts.criteria.mode == "off"
+    res = integrate(run_scheme, run_stepper, U0, cycles=opts.cap, average_cycles=opts.average_cycles if off else 0,
+                    phase_bins=nph, dt_fixed=dt_fixed, progress=progress, judge=judge,
+                    accelerator=make_accelerator(opts.accelerator, run_scheme))
+    verdict = judge.verdict()
     floor = float(case["cg"]["density_floor"])
-
-    mean_U = res.bins.mean(axis=0)
-    cm = _fields_from_U(mean_U, grid, floor)
-    if grid.nx >= 2:
-        psi, div = stream_function(cm["jx"], cm["jz"], grid)
-        cm["vorticity"] = vorticity(np.nan_to_num(cm["vx"]), np.nan_to_num(cm["vz"]), grid)
-    else:  # a 1D column: no circulation; vorticity is −∂vx/∂z
-        psi, div = np.zeros_like(cm["rho"]), 0.0
-        cm["vorticity"] = -np.gradient(np.nan_to_num(cm["vx"]), grid.dz, axis=0)
-    cm["psi"] = psi
-    stderr = {}
-    if avg >= 2:
-        per = _fields_from_U(res.cycles_mean, grid, floor)
-        for k in ("rho", "jx", "jz"):
-            stderr[k] = per[k].std(axis=0, ddof=1) / math.sqrt(avg)
-    ph = _fields_from_U(res.bins, grid, floor)
+    mean_U, phase_U, samples, kind, conv = _averaged(res, verdict, opts)
+    if column:
+        widen = lambda a: np.repeat(a, grid.nx, axis=-1)  # noqa: E731
+        res.U, res.snaps, mean_U, phase_U = widen(res.U), widen(res.snaps), widen(mean_U), widen(phase_U)
+        samples = [widen(a) for a in samples]
+    cm, div = _mean_fields(mean_U, grid, floor)
+    stderr = sample_stderr(samples, kind, lambda U: _mean_fields(U, grid, floor)[0])
+    ph = _fields_from_U(phase_U, grid, floor)
     ph["phase"] = (np.arange(nph) + 0.5) * 2 * math.pi / nph
     sn = _fields_from_U(res.snaps, grid, floor)
     sn["time"] = res.snap_t
@@ -159,14 +212,54 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
     stats["psi_divergence"] = div
     stats["horizontally_uniform"] = bool(stats["nonuniformity_max"] < UNIFORM_TOL)
     stats["mass_drift"] = stats["mass_drift_max"]
-    stats["circulation"] = float(np.max(np.abs(psi)))
+    stats["circulation"] = float(np.max(np.abs(cm["psi"])))
+    stats["convergence"] = conv
     params = {**m.describe(), "integrator": stepper.name, "backend": scheme.backend, "nx": grid.nx, "nz": grid.nz,
-              "width": grid.width, "height": grid.height, "cycles": cycles, "average_cycles": avg,
+              "width": grid.width, "height": grid.height, "cycles": res.periods,
+              "average_cycles": conv["window_end"] - conv["window_first"],
               "phase_bins": nph, "cfl": stepper.cfl, "x_boundary": c["x_boundary"],
               "perturbation": c["perturbation"], "mean_density": float(d["mean_density"]),
               "density_floor": floor, "dt_fixed": dt_fixed, "solver": SOLVER_VERSION,
               "solved_as": "1D column (horizontally uniform periodic scene)" if column else "2D"}
-    return Solution(grid, cm, ph, sn, stats, params, stderr, res.U)
+    return Solution(grid, cm, ph, sn, stats, params, stderr, res.U, conv, verdict.history)
+
+
+def _averaged(res, verdict, opts: RunOptions):
+    """(mean state, phase bins, error samples, their kind, convergence record) of a finished run.
+
+    A converging run averages the judge's window; an `off` run its last average_cycles periods and
+    is called periodic when its last period meets periodic_tol, else none (never stationary)."""
+    crit = opts.criteria
+    conv = {**verdict.attrs(), "converge_mode": crit.mode, "max_cycles": opts.cap, "min_cycles": opts.cycles,
+            "periodic_tol": crit.periodic_tol, "stationary_tol": crit.stationary_tol,
+            "accelerator": opts.accelerator}
+    if crit.mode != "off":
+        conv["convergence_tol"] = {"periodic": crit.periodic_tol, "stationary": crit.stationary_tol}.get(
+            verdict.criterion, math.nan)
+        conv["converged"] = verdict.criterion != "none"
+        return verdict.mean, verdict.phase, verdict.samples, verdict.error_kind, conv
+    n, avg = res.periods, opts.average_cycles
+    periodic = verdict.criterion == "periodic"
+    conv.update({"convergence": "periodic" if periodic else "none", "converged": periodic,
+                 "convergence_residual": verdict.periodic_residual if periodic else math.nan,
+                 "convergence_tol": crit.periodic_tol if periodic else math.nan,
+                 "window_first": n - avg, "window_end": n, "phase_window_first": n - avg,
+                 "error_bars": "cycle_means" if avg >= 2 else "none", "batches": avg if avg >= 2 else 0,
+                 "batch_periods": 1})
+    return res.bins.mean(axis=0), res.bins, list(res.cycles_mean), "batch_means", conv
+
+
+def _mean_fields(mean_U, grid, floor):
+    """Cycle-mean fields of a mean state (with ψ and vorticity) and the relative divergence of j."""
+    cm = _fields_from_U(mean_U, grid, floor)
+    if grid.nx >= 2:
+        psi, div = stream_function(cm["jx"], cm["jz"], grid)
+        cm["vorticity"] = vorticity(np.nan_to_num(cm["vx"]), np.nan_to_num(cm["vz"]), grid)
+    else:  # a 1D column: no circulation; vorticity is −∂vx/∂z
+        psi, div = np.zeros_like(cm["rho"]), 0.0
+        cm["vorticity"] = -np.gradient(np.nan_to_num(cm["vx"]), grid.dz, axis=0)
+    cm["psi"] = psi
+    return cm, div
 
 
 def solution_hash(case: dict, model: str, options: dict) -> str:

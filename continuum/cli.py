@@ -54,6 +54,16 @@ def fitted_overrides(path: str, model: str) -> dict:
     return out
 
 
+def convergence_line(cv: dict) -> str:
+    """One line: the criterion met (or NOT CONVERGED), its residual against its tolerance, periods used."""
+    if cv["convergence"] == "none":
+        return (f"NOT CONVERGED after {cv['periods']} periods (cap {cv['max_cycles']}): periodic residual "
+                f"{cv['periodic_residual']:.3g} (tol {cv['periodic_tol']:g}), stationary residual "
+                f"{cv['stationary_residual']:.3g} (tol {cv['stationary_tol']:g}); flagged, not to be judged")
+    return (f"{cv['convergence']} to {cv['convergence_residual']:.3g} (tol {cv['convergence_tol']:g}) after "
+            f"{cv['periods']} periods, mean over periods {cv['window_first']}-{cv['window_end']}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from continuum.models import REGISTRY
     p.add_argument("model", choices=sorted(REGISTRY), help="continuum model")
@@ -64,6 +74,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cycles", type=_positive_int("--cycles"), help="periods (default: continuum.cycles)")
     p.add_argument("--average-cycles", type=_positive_int("--average-cycles"),
                    help="last periods averaged (default: continuum.average_cycles)")
+    p.add_argument("--converge", choices=["auto", "periodic", "stationary", "off"],
+                   help="criterion that ends the run (default: continuum.converge; off with --cycles)")
+    p.add_argument("--max-cycles", type=_positive_int("--max-cycles"),
+                   help="cap on the periods of a converging run (default: continuum.max_cycles)")
+    p.add_argument("--accelerator", choices=["none", "anderson"],
+                   help="periodic-orbit accelerator (default: continuum.accelerator)")
     p.add_argument("--integrator", choices=["explicit", "imex"], help="time stepper (default: continuum.integrator)")
     p.add_argument("--fit", metavar="FIT.json",
                    help="take the model's parameters from a `granconv fit` result (its best estimate)")
@@ -83,9 +99,9 @@ def run(args) -> int:
         except InputError as e:
             raise InputError(f"--fit {args.fit}: the fitted parameters are unusable: {e}") from None
     c = case["continuum"]
-    opts = {"nx": args.nx or c["nx"], "nz": args.nz or c["nz"], "cycles": args.cycles or c["cycles"],
-            "average_cycles": args.average_cycles or min(c["average_cycles"], args.cycles or c["cycles"]),
-            "integrator": args.integrator or c["integrator"]}
+    opts = {"nx": args.nx or c["nx"], "nz": args.nz or c["nz"], "cycles": args.cycles,
+            "average_cycles": args.average_cycles, "integrator": args.integrator or c["integrator"],
+            "converge": args.converge, "max_cycles": args.max_cycles, "accelerator": args.accelerator}
     out = Path(args.out) / f"solution_{args.model}.h5"
     h = solution_hash(case, args.model, {**opts, "fitted": fitted})
     if out.exists() and up_to_date(out, h) and not args.force:
@@ -98,6 +114,8 @@ def run(args) -> int:
     s = sol.stats
     uni = "stayed horizontally uniform (a 1D column stands for it)" if sol.horizontally_uniform else \
         f"horizontal non-uniformity {s['nonuniformity_max']:.3g}"
+    cv = sol.convergence
+    print(f"granconv solve: {convergence_line(cv)}", file=sys.stderr)
     print(f"granconv solve: wrote {out}: {s['steps']} steps in {s['wall_s']:.1f} s, "
           f"mass drift {s['mass_drift_max']:.2g}, circulation max|psi| = {s['circulation']:.4g}, {uni}",
           file=sys.stderr)

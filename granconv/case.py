@@ -135,7 +135,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                           "net row mass flux, relative to the field's scale", lo_open=True),
         "stationary_tol": F(0.05, 0.0, 1.0, "stationary: standard error of the mean flow (psi) relative to its "
                             "maximum", lo_open=True),
-        "accelerator": C("none", "none", "anderson", "newton",
+        "accelerator": C("none", "none", "anderson",
                          doc="periodic-orbit accelerator of the period map (none = plain stepping)"),
     },
     "model_b": {

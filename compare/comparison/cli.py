@@ -26,7 +26,7 @@ from compare.comparison.same_case import check_same_case
 from compare.comparison.matching import best_model, match_rolls
 from compare.comparison.rolls import K_SIGMA, REL_FLOOR, find_rolls
 
-ALGO_VERSION = 4  # bump when the comparison changes, so older compare.json files count as stale
+ALGO_VERSION = 5  # bump when the comparison changes, so older compare.json files count as stale
 
 STAGE_HINT = {
     "case.toml": "granconv dem CASE.toml --out {d} (or the sweep) writes it",
@@ -74,6 +74,48 @@ def load_fit(run_dir: Path, model: str, case: dict, fields_hash: str) -> dict | 
     return fit
 
 
+def solution_convergence(sol) -> dict:
+    """The convergence record of a solution file; `judged` is False when it met neither criterion."""
+    a = sol.attrs
+    crit = a.get("convergence")
+    if crit is None:
+        return {"criterion": "unknown", "judged": True, "periods": _num(a.get("cycles")),
+                "flag": "convergence not recorded (solution written before the criteria existed)"}
+    num = {k: _num(a.get(k)) for k in ("convergence_residual", "convergence_tol", "periodic_residual",
+                                       "stationary_residual", "periodic_tol", "stationary_tol")}
+    periods = int(a.get("periods", a.get("cycles", 0)))
+    rec = {"criterion": str(crit), "judged": crit != "none", "periods": periods,
+           "error_bars": str(a.get("error_bars", "")), **num}
+    if crit == "none":
+        rec["flag"] = (f"NOT CONVERGED after {periods} periods (neither periodic nor stationary): "
+                       "rolls listed, not judged")
+    else:
+        rec["flag"] = ""
+    return rec
+
+
+def _num(v):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if v == v and abs(v) != float("inf") else None
+
+
+def with_joint_errors(rolls: dict, other, other_grid) -> dict:
+    """A copy of a roll-finder result whose rolls carry strength_err_joint = √(σψ² + σψ,other²),
+    σψ,other the other source's error at the nearest cell of its grid to the roll centre."""
+    out = dict(rolls)
+    out["rolls"] = []
+    for r in rolls["rolls"]:
+        ix = min(max(int(r["x"] / other_grid.dx), 0), other_grid.nx - 1)
+        iz = min(max(int(r["z"] / other_grid.dz), 0), other_grid.nz - 1)
+        so = float(other.psi_err[iz, ix])
+        own = r.get("strength_err") or 0.0
+        out["rolls"].append({**r, "strength_err_other": so, "strength_err_joint": float((own**2 + so**2) ** 0.5)})
+    return out
+
+
 def _flat_row(result: dict) -> dict:
     d = result["derived"]
     row = {"case": result["case"], "gamma": result["gamma"], "frequency_hz": result["frequency_hz"],
@@ -93,6 +135,7 @@ def _flat_row(result: dict) -> dict:
     for m in result["models"]:
         mt = result["matches"][m]
         row[f"{m}_verdict"] = mt["verdict"]
+        row[f"{m}_convergence"] = result["convergence"][m]["criterion"]
         row[f"{m}_mean_centre_distance"] = mt["mean_distance"]
         for sense in ("ccw", "cw"):
             dm = (mt.get("dominant") or {}).get(sense) or {}
@@ -149,10 +192,17 @@ def compare_run(run_dir, models=("A", "B"), force: bool = False, quiet: bool = F
     bed = u.length(case["derived"]["bed_height_mm"] * 1e-3)
     bed = min(bed, fields.grid.height)
     floor = float(case["cg"]["density_floor"])
-    rolls = {"dem": find_rolls(fields, bed_height=bed).to_dict()}
+    found = {"dem": find_rolls(fields, bed_height=bed)}
     for m, s in sols.items():
-        rolls[m] = find_rolls(s, bed_height=bed).to_dict()
-    matches = {m: match_rolls(rolls["dem"], rolls[m], fields.grid) for m in models}
+        found[m] = find_rolls(s, bed_height=bed)
+    rolls = {k: v.to_dict() for k, v in found.items()}
+    convergence = {m: solution_convergence(s) for m, s in sols.items()}
+    matches = {}
+    for m in models:
+        rolls[m] = with_joint_errors(rolls[m], found["dem"], fields.grid)
+        dem_joint = with_joint_errors(rolls["dem"], found[m], sols[m].grid)
+        matches[m] = match_rolls(dem_joint, rolls[m], fields.grid, converged=convergence[m]["judged"])
+        matches[m]["dem_strength_err_joint"] = [r["strength_err_joint"] for r in dem_joint["rolls"]]
     errors = {m: field_errors(fields, s, floor) for m, s in sols.items()}
     result = {
         "stage": "compare", "input_hash": h, "code_version": code_version(), "case": case["name"],
@@ -163,7 +213,8 @@ def compare_run(run_dir, models=("A", "B"), force: bool = False, quiet: bool = F
                     "width": fields.grid.width, "height": fields.grid.height, "bed_height": bed,
                     "nx": fields.grid.nx, "nz": fields.grid.nz},
         "inputs": {"fields": fields_hash, **{f"solution_{m}": str(s.attrs.get("input_hash", "")) for m, s in sols.items()}},
-        "setting_differences": notes, "rolls": rolls, "matches": matches, "field_errors": errors,
+        "setting_differences": notes, "convergence": convergence, "rolls": rolls, "matches": matches,
+        "field_errors": errors,
         "fits": {m: {"best": f["best"], "best_method": f["best_method"], "converged": f["converged"],
                      "all_converged": f.get("all_converged", f["converged"]), "stale": f["stale"],
                      "message": f.get("message", ""), "methods": f.get("methods", {})} for m, f in fits.items()},
@@ -199,6 +250,11 @@ def verdict_table(result: dict) -> str:
         senses = "".join("+" if r["sense"] == "ccw" else "-" for r in inbed)
         fl = rr["flow"]
         verdict = result["matches"][who]["verdict"] if who in result["matches"] else "(reference)"
+        if who in result["convergence"]:
+            cv = result["convergence"][who]
+            verdict += f" [{cv['criterion']}" + (f", {cv['periods']} periods]" if cv.get("periods") else "]")
+            if cv["flag"]:
+                verdict += " " + cv["flag"]
         n = f"{len(inbed)} ({rr['count']})"
         lines.append(f"{who.upper():6} {n:>18} {senses or '-':>8} "
                      f"{'-' if hb is None else f'{hb:.2f}':>6} {'-' if wd is None else f'{wd:.2f}':>7} "

@@ -1,8 +1,10 @@
 """Field errors of a model solution against DEM fields, in units of the DEM error bars.
 
 Compared quantities: ρ and v = j/ρ (cells with ρ ≥ floor in both), cycle-averaged and
-per phase bin. Each difference is divided by the DEM standard error of that cell
-(σ_v = √(σ_j² + v²σ_ρ²)/ρ); per phase, the phase group's own *_stderr when the
+per phase bin. Each cycle-mean difference is divided by the joint standard error of that cell,
+√(σ_DEM² + σ_model²) (σ_v = √(σ_j² + v²σ_ρ²)/ρ; the model's σ is its own `<var>_stderr`, batch
+means or the period-to-period change, moved onto the DEM grid; `error_bars` says which were
+used). Per phase only the DEM's error is used (solutions carry no phase errors): the phase group's own *_stderr when the
 fields carry it, else the cycle-mean error × √n_phase (a bin holds 1/n_phase of the
 samples). Reported per quantity: z_rms = rms of those z-scores, frac_within_2sigma, and
 rel_rms = ‖model − DEM‖/‖DEM‖ (the only measure when the DEM has no error bars).
@@ -47,6 +49,14 @@ def _v_err(rho, j, srho, sj, floor):
         return np.sqrt(np.nan_to_num(sj) ** 2 + np.nan_to_num(v) ** 2 * sr**2) / rho
 
 
+def _joint(a, b):
+    """√(a² + b²) of two standard-error fields, either of which may be missing (None)."""
+    if a is None and b is None:
+        return None
+    sq = sum(np.nan_to_num(np.asarray(x, float)) ** 2 for x in (a, b) if x is not None)
+    return np.sqrt(sq)
+
+
 def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
     """z-scores and relative errors of `sol` against `dem` (see module text)."""
     check_same_box(dem.grid, sol.grid, f"{sol.path} vs {dem.path}")
@@ -57,13 +67,19 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
     rd, rm = cmd["rho"], mod["rho"]
     mask = (rd >= floor) & (rm >= floor)
     e = lambda g, n: g.get(f"{n}_stderr")
+    me = {k: regrid(np.nan_to_num(cms[f"{k}_stderr"]), sol.grid, dem.grid) for k in ("rho", "jx", "jz")
+          if f"{k}_stderr" in cms}
     srho = e(cmd, "rho")
-    out["cycle_mean"]["rho"] = _stats(np.where(mask, rm, np.nan), np.where(mask, rd, np.nan), srho)
+    out["error_bars"] = ("DEM and model (joint)" if me else "DEM only (the solution has no error bars)") \
+        if srho is not None else ("model only" if me else "none")
+    out["cycle_mean"]["rho"] = _stats(np.where(mask, rm, np.nan), np.where(mask, rd, np.nan),
+                                      _joint(srho, me.get("rho")))
     for c in ("x", "z"):
         vd = velocity(rd, cmd[f"j{c}"], floor)
         vm = velocity(rm, mod[f"j{c}"], floor)
         sv = _v_err(rd, cmd[f"j{c}"], srho, e(cmd, f"j{c}"), floor)
-        out["cycle_mean"][f"v{c}"] = _stats(np.where(mask, vm, np.nan), np.where(mask, vd, np.nan), sv)
+        svm = _v_err(rm, mod[f"j{c}"], me.get("rho"), me.get(f"j{c}"), floor)
+        out["cycle_mean"][f"v{c}"] = _stats(np.where(mask, vm, np.nan), np.where(mask, vd, np.nan), _joint(sv, svm))
     if not (dem.has("phase", "rho") and sol.has("phase", "rho")):
         out["phase"] = None
         return out

@@ -3,11 +3,17 @@
 Only rolls inside the bed (centre at or below the bed height) are matched. Matching: the assignment (scipy linear_sum_assignment) minimising total centre distance,
 pairs of opposite sense forbidden. A pair agrees when the centres are closer than
 tol = max(2·√(σx,d² + σz,d² + σx,m² + σz,m²), one cell diagonal).
+Both error bars: before matching, each roll's strength is compared with the two sources' σψ at
+its centre, σ = √(σψ,own² + σψ,other²) (`strength_err_joint`, set by the compare stage); a roll
+below K_SIGMA of that is one the other source could not have seen, and is left out of the count
+(listed in `hidden_dem` / `hidden_model`).
 Verdict, per model:
   "agrees"          same number of rolls, every pair of the same sense within tol, and the
                     same flow direction (up/down/none) at both walls and in the middle;
   "rolls misplaced" same number and senses, but a centre outside tol or a wall flow that differs;
-  "different rolls" a different number of rolls or of senses.
+  "different rolls" a different number of rolls or of senses;
+  "not converged"   the solution met neither convergence criterion (docs/formats.md): its rolls
+                    are listed but never judged.
 Also reported, `dominant`: the strongest roll of each sense in DEM vs model (centre distance,
 height/bed and wall-distance differences, strength ratio), which stays meaningful when a
 noise-free model shows extra weak rolls that the DEM's error bars would hide.
@@ -19,17 +25,26 @@ from scipy.optimize import linear_sum_assignment
 
 from granconv.fields import Grid
 
-VERDICT_RANK = {"agrees": 0, "rolls misplaced": 1, "different rolls": 2}
+VERDICT_RANK = {"agrees": 0, "rolls misplaced": 1, "different rolls": 2, "not converged": 3}
+K_JOINT = 3.0   # a roll must stand this many joint standard errors above zero to be counted
 
 
-def match_rolls(dem: dict, mod: dict, grid: Grid) -> dict:
+def _visible(r: dict) -> bool:
+    err = r.get("strength_err_joint")
+    return err is None or not err > 0 or r["strength"] >= K_JOINT * err
+
+
+def match_rolls(dem: dict, mod: dict, grid: Grid, *, converged: bool = True) -> dict:
     """Match the rolls of two roll-finder results (RollResult.to_dict()) that lie inside the bed.
 
     Rolls above the bed height (a continuum box filled to the lid has material where the
     DEM has none) are left out of the match and of the verdict; they stay listed in `rolls`.
+    A solution that is not `converged` gets the verdict "not converged" whatever its rolls.
     """
-    id_d = [k for k, r in enumerate(dem["rolls"]) if r.get("in_bed", True)]
-    id_m = [k for k, r in enumerate(mod["rolls"]) if r.get("in_bed", True)]
+    in_d = [k for k, r in enumerate(dem["rolls"]) if r.get("in_bed", True)]
+    in_m = [k for k, r in enumerate(mod["rolls"]) if r.get("in_bed", True)]
+    id_d = [k for k in in_d if _visible(dem["rolls"][k])]
+    id_m = [k for k in in_m if _visible(mod["rolls"][k])]
     rd, rm = [dem["rolls"][k] for k in id_d], [mod["rolls"][k] for k in id_m]
     cell = float(np.hypot(grid.dx, grid.dz))
     pairs, unmatched_d, unmatched_m = [], list(range(len(rd))), list(range(len(rm)))
@@ -72,7 +87,9 @@ def match_rolls(dem: dict, mod: dict, grid: Grid) -> dict:
     flow_same = all(a == b for a, b in flows.values())
     same_count = len(rd) == len(rm)
     senses_same = sorted(r["sense"] for r in rd) == sorted(r["sense"] for r in rm)
-    if same_count and senses_same and not unmatched_d and all(p["within"] for p in pairs) and flow_same:
+    if not converged:
+        verdict = "not converged"
+    elif same_count and senses_same and not unmatched_d and all(p["within"] for p in pairs) and flow_same:
         verdict = "agrees"
     elif same_count and senses_same and not unmatched_d:
         verdict = "rolls misplaced"
@@ -82,6 +99,7 @@ def match_rolls(dem: dict, mod: dict, grid: Grid) -> dict:
         "pairs": pairs, "unmatched_dem": [id_d[i] for i in unmatched_d],
         "unmatched_model": [id_m[j] for j in unmatched_m],
         "n_dem": len(rd), "n_model": len(rm), "flow": {k: {"dem": a, "model": b} for k, (a, b) in flows.items()},
+        "hidden_dem": [k for k in in_d if k not in id_d], "hidden_model": [k for k in in_m if k not in id_m],
         "flow_same": flow_same, "dominant": dominant, "mean_distance": float(np.mean([p["distance"] for p in pairs])) if pairs else None,
         "verdict": verdict,
     }
@@ -95,4 +113,4 @@ def best_model(matches: dict) -> str | None:
         m = item[1]
         return (VERDICT_RANK[m["verdict"]], m["mean_distance"] if m["mean_distance"] is not None else np.inf)
     name, m = min(matches.items(), key=key)
-    return name if m["verdict"] != "different rolls" else None
+    return name if m["verdict"] in ("agrees", "rolls misplaced") else None

@@ -7,11 +7,16 @@ Averages over the last `average_cycles` periods are trapezoid integrals in time
 (second order), per phase bin and per cycle. After every step the new state is
 checked: NaN/inf, ρ ≤ 0, ρ ≥ ρmax, and the Courant number the step actually had
 on the new state (> `cfl_hard` means the step was unstable) → SolverBlowUp.
+
+With a `judge` (continuum.fv.convergence) the loop runs whole periods up to the judge's cap and
+stops as soon as its criterion is met; an `accelerator` may replace the state at the end of a
+period (a periodic-orbit accelerator of the period map, continuum.fv.accelerate).
 """
 from __future__ import annotations
 
 import math
 import time as _time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,100 +35,135 @@ class RunResult:
     snap_t: np.ndarray
     snaps: np.ndarray              # (nsnap, 3, nz, nx)
     stats: dict = field(default_factory=dict)
+    periods: int = 0               # whole periods integrated
+
+
+class _Diagnostics:
+    """Step statistics and the once-per-bin-edge checks of mass drift and horizontal uniformity."""
+
+    def __init__(self, scheme, U):
+        self.scheme = scheme
+        self.mass0 = scheme.mass(U)
+        self.uni_scale = max(float(np.mean(np.abs(U[0]))), 1e-300)
+        self.st = {"steps": 0, "dt_min": math.inf, "dt_max": 0.0, "visc_limited_steps": 0, "max_cfl": 0.0,
+                   "mass_drift_max": 0.0, "nonuniformity_max": 0.0}
+        self.rhs0 = scheme.rhs_calls
+
+    def step(self, dt: float, cfl_now: float) -> None:
+        st = self.st
+        st["steps"] += 1
+        st["dt_min"] = min(st["dt_min"], dt)
+        st["dt_max"] = max(st["dt_max"], dt)
+        st["max_cfl"] = max(st["max_cfl"], cfl_now)
+
+    def edge(self, U) -> float:
+        """Checks at a bin edge; returns max |j| of the state (the flux scale)."""
+        st = self.st
+        st["mass_drift_max"] = max(st["mass_drift_max"], abs(self.scheme.mass(U) - self.mass0) / self.mass0)
+        dev = np.max(np.abs(U - U.mean(axis=2, keepdims=True)), axis=(1, 2))
+        jmax = float(np.max(np.abs(U[1:])))
+        st["nonuniformity_max"] = max(st["nonuniformity_max"], float(dev[0] / self.uni_scale),
+                                      float(max(dev[1], dev[2]) / max(jmax, 1e-300)))
+        return jmax
+
+    def final(self, U, t, t0, wall) -> dict:
+        st, ncell = self.st, U.shape[1] * U.shape[2]
+        st.update({"wall_s": wall, "cell_updates": st["steps"] * ncell,
+                   "rhs_evaluations": self.scheme.rhs_calls - self.rhs0,
+                   "cell_updates_per_s": st["steps"] * ncell / wall if wall > 0 else math.nan,
+                   "dt_mean": (t - t0) / st["steps"] if st["steps"] else math.nan,
+                   "mass_drift_final": abs(self.scheme.mass(U) - self.mass0) / self.mass0, "t_final": t})
+        return st
+
+
+def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_hard=1.0, want_integral=True):
+    """Steps from t that land exactly on t_edge; returns (U, t_edge, rate, ∫U dt by the trapezoid rule)."""
+    integral = np.zeros_like(U) if want_integral else None
+    while t < t_edge:
+        tau = t_edge - t
+        if dt_fixed is not None:
+            dt_a = dt_fixed
+        else:
+            adv, visc = stepper.limits(rate)
+            dt_a = min(adv, visc)
+            if visc < adv:
+                diag.st["visc_limited_steps"] += 1
+        n = max(1, math.ceil(tau / dt_a - 1e-9))
+        dt = tau / n
+        Un = stepper.step(U, t, dt)
+        tn = t_edge if n == 1 else t + dt
+        rate, k, i, code = scheme.scan(Un)
+        if code:
+            raise scheme.blow_up(tn, k, i, BAD[code] + f" (step dt = {dt:.3g})")
+        cfl_now = dt * rate
+        if cfl_now > cfl_hard:
+            raise scheme.blow_up(tn, k, i, f"CFL violated: Courant number {cfl_now:.3g} > {cfl_hard:g} "
+                                           f"after a step dt = {dt:.3g} (unstable growth)")
+        if want_integral:
+            integral += (0.5 * dt) * (U + Un)
+        diag.step(dt, cfl_now)
+        U, t = Un, tn
+    return U, t, rate, integral
 
 
 def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles: int = 0,
               phase_bins: int = 16, dt_fixed: float | None = None, cfl_hard: float = 1.0,
-              t0: float = 0.0, progress: bool = False, callback=None) -> RunResult:
-    """Advance U0 from t0 over `cycles` periods (2π each); average the last `average_cycles`."""
-    nph = int(phase_bins)
-    edges_per_cycle = nph
-    n_edges = int(round(cycles * edges_per_cycle))
-    if abs(n_edges - cycles * edges_per_cycle) > 1e-9:
-        raise ValueError("cycles must be a whole number of phase bins")
-    first_avg = n_edges - int(average_cycles) * edges_per_cycle
-    shape = U0.shape
-    bins = np.zeros((nph,) + shape)
-    n_avg = int(average_cycles)
-    cyc = np.zeros((n_avg,) + shape)
-    snap_t, snaps = [], []
-    bw = TWO_PI / nph
+              t0: float = 0.0, progress: bool = False, callback=None, judge=None, accelerator=None) -> RunResult:
+    """Advance U0 from t0 over `cycles` periods (2π each); average the last `average_cycles`.
 
-    U = np.array(U0, dtype=np.float64, copy=True)
-    t = float(t0)
+    With a `judge`, `cycles` is the cap: the run stops at the first period end the judge accepts."""
+    nph = int(phase_bins)
+    n_edges = int(round(cycles * nph))
+    if abs(n_edges - cycles * nph) > 1e-9:
+        raise ValueError("cycles must be a whole number of phase bins")
+    first_avg = n_edges - int(average_cycles) * nph
+    bins = np.zeros((nph,) + U0.shape)
+    cyc = np.zeros((int(average_cycles),) + U0.shape)
+    period_bins = np.zeros_like(bins)
+    snaps: deque = deque(maxlen=nph)
+    bw = TWO_PI / nph
+    U, t = np.array(U0, dtype=np.float64, copy=True), float(t0)
     rate, k0, i0, code = scheme.scan(U)
     if code:
         raise scheme.blow_up(t, k0, i0, "initial state: " + BAD[code])
-    mass0 = scheme.mass(U)
-    st = {"steps": 0, "dt_min": math.inf, "dt_max": 0.0, "visc_limited_steps": 0, "max_cfl": 0.0,
-          "mass_drift_max": 0.0, "nonuniformity_max": 0.0}
-    uni_scale = (np.mean(np.abs(U[0])), 1e-300)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=int(math.ceil(cycles)), unit="period", desc=f"{scheme.model.name}/{stepper.name}",
-                   leave=False)
-    wall0 = _time.perf_counter()
-    rhs0 = scheme.rhs_calls
+    diag = _Diagnostics(scheme, U)
+    bar = _progress_bar(scheme, stepper, cycles) if progress else None
+    wall0, U_start, jmax, periods = _time.perf_counter(), U.copy(), 0.0, 0
     for e in range(n_edges):
-        t_edge = t0 + (e + 1) * bw
-        averaging = e >= first_avg
+        U, t, rate, integral = advance_to(scheme, stepper, U, t, t0 + (e + 1) * bw, rate, diag,
+                                          dt_fixed=dt_fixed, cfl_hard=cfl_hard,
+                                          want_integral=judge is not None or e >= first_avg)
         jb = e % nph
-        while t < t_edge:
-            tau = t_edge - t
-            if dt_fixed is not None:
-                dt_a = dt_fixed
-            else:
-                adv, visc = stepper.limits(rate)
-                dt_a = min(adv, visc)
-                if visc < adv:
-                    st["visc_limited_steps"] += 1
-            n = max(1, math.ceil(tau / dt_a - 1e-9))
-            dt = tau / n
-            Un = stepper.step(U, t, dt)
-            tn = t_edge if n == 1 else t + dt
-            rate, k, i, code = scheme.scan(Un)
-            if code:
-                raise scheme.blow_up(tn, k, i, BAD[code] + f" (step dt = {dt:.3g})")
-            cfl_now = dt * rate
-            if cfl_now > cfl_hard:
-                raise scheme.blow_up(tn, k, i, f"CFL violated: Courant number {cfl_now:.3g} > {cfl_hard:g} "
-                                               f"after a step dt = {dt:.3g} (unstable growth)")
-            if averaging:
-                inc = (0.5 * dt) * (U + Un)
-                bins[jb] += inc
-                cyc[(e - first_avg) // nph] += inc
-            st["steps"] += 1
-            st["dt_min"] = min(st["dt_min"], dt)
-            st["dt_max"] = max(st["dt_max"], dt)
-            st["max_cfl"] = max(st["max_cfl"], cfl_now)
-            U, t = Un, tn
-        # once per bin edge: diagnostics and snapshots
-        st["mass_drift_max"] = max(st["mass_drift_max"], abs(scheme.mass(U) - mass0) / mass0)
-        dev = np.max(np.abs(U - U.mean(axis=2, keepdims=True)), axis=(1, 2))
-        scale = max(uni_scale[0], 1e-300)
-        mscale = max(float(np.max(np.abs(U[1:]))), 1e-300)
-        st["nonuniformity_max"] = max(st["nonuniformity_max"], float(dev[0] / scale), float(max(dev[1], dev[2]) / mscale))
-        if e >= n_edges - nph:  # last cycle: snapshots at its bin edges (phase 2π(j+1)/nph)
-            snap_t.append(t)
-            snaps.append(U.copy())
+        if judge is not None:
+            period_bins[jb] = integral
+        if e >= first_avg:
+            bins[jb] += integral
+            cyc[(e - first_avg) // nph] += integral
+        jmax = max(jmax, diag.edge(U))
+        snaps.append((t, U.copy()))
         if callback is not None:
             callback(e, t, U)
-        if bar is not None and (e + 1) % nph == 0:
-            bar.update(1)
+        if jb == nph - 1:
+            periods += 1
+            if bar is not None:
+                bar.update(1)
+            if judge is not None and judge.end_period(U_start, U, period_bins.sum(axis=0) / TWO_PI,
+                                                      period_bins / bw, jmax):
+                break
+            if accelerator is not None:
+                U = accelerator(U_start, U)
+                rate = scheme.scan(U)[0]
+            U_start, jmax = U.copy(), 0.0
     if bar is not None:
         bar.close()
-    wall = _time.perf_counter() - wall0
-    bins /= bw * max(n_avg, 1)
+    bins /= bw * max(int(average_cycles), 1)
     cyc /= TWO_PI
-    ncell = U.shape[1] * U.shape[2]
-    st.update({
-        "wall_s": wall,
-        "cell_updates": st["steps"] * ncell,
-        "rhs_evaluations": scheme.rhs_calls - rhs0,
-        "cell_updates_per_s": st["steps"] * ncell / wall if wall > 0 else math.nan,
-        "dt_mean": (t - t0) / st["steps"] if st["steps"] else math.nan,
-        "mass_drift_final": abs(scheme.mass(U) - mass0) / mass0,
-        "t_final": t,
-    })
-    return RunResult(U, t, bins, cyc, np.array(snap_t), np.array(snaps).reshape((-1,) + shape), st)
+    st = diag.final(U, t, t0, _time.perf_counter() - wall0)
+    snap_t = np.array([s[0] for s in snaps])
+    snap_U = np.array([s[1] for s in snaps]).reshape((-1,) + U0.shape)
+    return RunResult(U, t, bins, cyc, snap_t, snap_U, st, periods)
+
+
+def _progress_bar(scheme, stepper, cycles):
+    from tqdm import tqdm
+    return tqdm(total=int(math.ceil(cycles)), unit="period", desc=f"{scheme.model.name}/{stepper.name}", leave=False)
