@@ -61,7 +61,7 @@ def convergence_line(cv: dict) -> str:
                 f"{cv['periodic_residual']:.3g} (tol {cv['periodic_tol']:g}), stationary residual "
                 f"{cv['stationary_residual']:.3g} (tol {cv['stationary_tol']:g}); flagged, not to be judged")
     return (f"{cv['convergence']} to {cv['convergence_residual']:.3g} (tol {cv['convergence_tol']:g}) after "
-            f"{cv['periods']} periods, mean over periods {cv['window_first']}-{cv['window_end']}")
+            f"{cv['periods']} periods, mean over periods {cv['window_first'] + 1}-{cv['window_end']}")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

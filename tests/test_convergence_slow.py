@@ -28,3 +28,25 @@ def test_paper_box_is_periodic_to_1e_10_plain_and_accelerated():
     assert np.max(np.abs(plain.cycle_mean["psi"] - fast.cycle_mean["psi"])) < 1e-7 * scale
     # psi_divergence is no periodicity test: it stays O(0.1) on an orbit periodic to 1e-10
     assert plain.stats["psi_divergence"] > 1e-2
+
+
+TALL = {"box.width_mm": 20.0, "fill.layers": 40, "box.height_mm": 60.0, "continuum.T": 0.62, "continuum.R": 0.22}
+
+
+def test_irregular_flow_is_stationary_with_error_bars_that_match_independent_runs():
+    """The tall bed at the fitted T = 0.62, R = 0.22 has no periodic state: four runs from different
+    seeded perturbations are each classified stationary, and the spread of their mean ψ agrees with
+    the batch-means error bars they report (the rms ratio has ≈ 40 % uncertainty with 4 runs)."""
+    case = load_case(EXAMPLES / "default.toml")
+    runs = []
+    for amp in (1e-3, 2e-3, 3e-3, 4e-3):
+        sol = solve_case(case, "A", nx=26, nz=130, overrides={**TALL, "continuum.perturbation": amp},
+                         converge="stationary", cycles=20, max_cycles=400, stationary_tol=0.5)
+        assert sol.convergence["convergence"] == "stationary", sol.convergence
+        assert sol.convergence["periodic_residual"] > 1e-3
+        runs.append((sol.cycle_mean["psi"], sol.cycle_mean_stderr["psi"]))
+    psi = np.stack([r[0] for r in runs])
+    se = np.stack([r[1] for r in runs])
+    spread = math.sqrt(float(np.mean(psi.var(axis=0, ddof=1))))
+    reported = math.sqrt(float(np.mean(se**2)))
+    assert 0.4 < spread / reported < 2.5, (spread, reported)

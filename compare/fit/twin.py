@@ -33,7 +33,7 @@ def bench_case(model: str, n: int, truth: dict, gamma=1.2, L=4.0, cycles=4) -> d
            "box": {"width_mm": L * U5, "height_mm": L * U5, "gap_mm": 1.2},
            "grains": {"diameter_mm": 1.0}, "fill": {"layers": 10.0},
            "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
-                         "average_cycles": 2},
+                         "average_cycles": 2, "converge": "off"},
            "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
     for k, v in truth.items():
         sec = "continuum" if k in ("T", "R", "chi", "b") else "model_b"
