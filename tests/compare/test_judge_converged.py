@@ -8,8 +8,8 @@ from compare.comparison.field_errors import field_errors
 from compare.comparison.rolls import find_rolls
 from granconv.fields import Grid, read_fields, stream_function
 
-from .test_compare import _grid, _write
-from .test_compare_synth import roll_pair, small_case, write_case_toml, write_fields
+from tests.helpers.synthetic_fields import (continuum_grid, roll_pair, small_case, write_case_toml, write_fields,
+                                           write_roll_bed)
 
 
 def _set_attrs(path, **attrs):
@@ -57,10 +57,10 @@ def test_compare_refuses_to_judge_a_solution_that_met_no_criterion(tmp_path):
     d = tmp_path / "case1"
     d.mkdir()
     write_case_toml(d / "case.toml", case)
-    g = _grid(case)
-    _write(d / "fields.h5", case, g, err=1e-3, seed=1)
-    _write(d / "solution_A.h5", case, g, stage="solve", seed=2)        # the DEM's rolls exactly
-    _write(d / "solution_B.h5", case, g, stage="solve", seed=3)        # also the DEM's rolls ...
+    g = continuum_grid(case)
+    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
+    write_roll_bed(d / "solution_A.h5", case, g, stage="solve", seed=2)        # the DEM's rolls exactly
+    write_roll_bed(d / "solution_B.h5", case, g, stage="solve", seed=3)        # also the DEM's rolls ...
     _set_attrs(d / "solution_A.h5", convergence="periodic", converged=1, periods=12, convergence_residual=1e-8)
     _set_attrs(d / "solution_B.h5", convergence="none", converged=0, periods=400)   # ... but not converged
     res = compare_run(d, quiet=True)
@@ -75,9 +75,9 @@ def test_compare_refuses_to_judge_a_solution_that_met_no_criterion(tmp_path):
 
 def test_field_errors_use_both_error_bars(tmp_path):
     case = small_case()
-    g = _grid(case)
-    _write(tmp_path / "fields.h5", case, g, err=1e-3, seed=1)
-    _write(tmp_path / "sol.h5", case, g, stage="solve", seed=2, err=1e-3)
+    g = continuum_grid(case)
+    write_roll_bed(tmp_path / "fields.h5", case, g, err=1e-3, seed=1)
+    write_roll_bed(tmp_path / "sol.h5", case, g, stage="solve", seed=2, err=1e-3)
     dem, sol = read_fields(tmp_path / "fields.h5"), read_fields(tmp_path / "sol.h5")
     joint = field_errors(dem, sol, 0.01)
     with h5py.File(tmp_path / "sol.h5", "a") as f:

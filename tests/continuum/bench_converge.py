@@ -18,9 +18,9 @@ from granconv.case import load_case
 
 from continuum.api import solve_case
 
-from .conftest import EXAMPLES
+from tests.helpers.cli import EXAMPLES
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 OUT_JSON = ROOT / "docs/bench/converge.json"
 pytestmark = pytest.mark.bench
 

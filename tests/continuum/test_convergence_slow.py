@@ -10,7 +10,7 @@ from granconv.case import load_case, with_overrides
 
 from continuum.api import solve_case
 
-from .conftest import EXAMPLES
+from tests.helpers.cli import EXAMPLES
 
 pytestmark = pytest.mark.slow
 

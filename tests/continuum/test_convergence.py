@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
-from .conftest import EXAMPLES, run_cli
+from tests.helpers.cli import EXAMPLES, run_cli
 from granconv.case import load_case
 from granconv.fields import Grid, read_fields
 
