@@ -44,9 +44,10 @@ def test_irregular_flow_is_stationary_with_error_bars_that_match_independent_run
                          converge="stationary", cycles=20, max_cycles=400, stationary_tol=0.5)
         assert sol.convergence["convergence"] == "stationary", sol.convergence
         assert sol.convergence["periodic_residual"] > 1e-3
-        runs.append((sol.cycle_mean["psi"], sol.cycle_mean_stderr["psi"]))
-    psi = np.stack([r[0] for r in runs])
-    se = np.stack([r[1] for r in runs])
-    spread = math.sqrt(float(np.mean(psi.var(axis=0, ddof=1))))
-    reported = math.sqrt(float(np.mean(se**2)))
-    assert 0.4 < spread / reported < 2.5, (spread, reported)
+        runs.append({v: (sol.cycle_mean[v], sol.cycle_mean_stderr[v]) for v in ("psi", "rho")})
+    for v in ("psi", "rho"):   # measured (docs/continuum.md): psi 0.53, rho 1.83
+        mean = np.stack([r[v][0] for r in runs])
+        se = np.stack([r[v][1] for r in runs])
+        spread = math.sqrt(float(np.mean(mean.var(axis=0, ddof=1))))
+        reported = math.sqrt(float(np.mean(se**2)))
+        assert 0.4 < spread / reported < 2.5, (v, spread, reported)
