@@ -34,7 +34,11 @@ from coarse_grain.stats import Moments
 DEPOSIT = ("m", "jx", "jz", "kxx", "kxz", "kzz")
 # per-frame quantities (index 0 must be rho for the ratio statistics)
 Q_BASE = ("rho", "jx", "jz", "kxx", "kxz", "kzz", "sxx", "sxz", "szz", "str")
-Q_CONTACT = ("cxx", "cxz", "czz", "ctr")
+Q_CONTACT = ("cxx", "cxz", "czz", "ctr", "txx", "txz", "tzz", "ttr")  # contact, total = kinetic + contact
+# per block of cycles and phase bin (bootstrap over cycles): mass, momentum and the stress (total when contacts exist)
+PB_NAMES = {True: ("rho", "jx", "jz", "txx", "txz", "tzz"), False: ("rho", "jx", "jz", "sxx", "sxz", "szz")}
+PB_OUT = ("rho", "jx", "jz", "sigma_xx", "sigma_xz", "sigma_zz")
+PHASE_BLOCKS = 10  # at most this many blocks of consecutive cycles with their own phase means (bootstrap over cycles)
 BLOCK_CYCLES = 6  # (even: a period-2 alternation cancels within a block) batch-means check of the standard errors when there are >= 4 blocks
 WALL_TOL_RADII = 1.0  # a centre may sit up to one radius beyond a wall (overlap) before it is an error
 
@@ -113,10 +117,24 @@ class _Accumulator:
         self.block_n = 0
         self.blocks = Moments(shape) if block else None
 
+        self.pb_sum = None  # phase means per block of cycles, of the quantities `pb_sel`
+
+    def track_phase_blocks(self, block_of_cycle: dict, n_blocks: int, sel: list[int]) -> None:
+        self.block_of_cycle, self.pb_sel, self.pb_block = block_of_cycle, sel, 0
+        self.pb_sum = np.zeros((n_blocks, len(self.phase), len(sel)) + self.cycle_sum.shape[1:])
+        self.pb_n = np.zeros((n_blocks, len(self.phase)))
+
+    def start_cycle(self, cycle: int) -> None:
+        if self.pb_sum is not None:
+            self.pb_block = self.block_of_cycle[cycle]
+
     def add(self, q: np.ndarray, b: int) -> None:
         self.cycle_sum += q
         self.cycle_n += 1
         self.phase[b].add(q)
+        if self.pb_sum is not None:
+            self.pb_sum[self.pb_block, b] += q[self.pb_sel]
+            self.pb_n[self.pb_block, b] += 1
 
     def end_cycle(self) -> None:
         if self.cycle_n:
@@ -142,7 +160,8 @@ def _frame_quantities(f: np.ndarray, contact: np.ndarray | None) -> np.ndarray:
     szz = np.where(rho > 0, kzz - jz * jz / safe, 0.0)
     parts = [rho, jx, jz, kxx, kxz, kzz, sxx, sxz, szz, sxx + szz]
     if contact is not None:
-        parts += [contact[0], contact[1], contact[2], contact[0] + contact[2]]
+        cxx, cxz, czz = contact
+        parts += [cxx, cxz, czz, cxx + czz, sxx + cxx, sxz + cxz, szz + czz, sxx + szz + cxx + czz]
     return np.stack(parts)
 
 
@@ -193,6 +212,10 @@ def _stream(store, grid, o, w, sched, contacts, progress):
     nq = len(Q_BASE) + (len(Q_CONTACT) if contacts else 0)
     n_cyc = len(sched.cycles)
     acc = _Accumulator(nq, grid, o.phase_bins, block=BLOCK_CYCLES if n_cyc >= 4 * BLOCK_CYCLES else 0)
+    names = Q_BASE + (Q_CONTACT if contacts else ())
+    per_block = -(-n_cyc // min(PHASE_BLOCKS, n_cyc))
+    acc.track_phase_blocks({int(c): i // per_block for i, c in enumerate(sched.cycles)}, PHASE_BLOCKS,  # fixed memory
+                           [names.index(n) for n in PB_NAMES[bool(contacts)]])
     # drift: starts needed later → cached positions; per start cycle, running sums
     starts = {a: b for a, b in sched.pairs}
     ends = {b: a for a, b in sched.pairs}
@@ -215,6 +238,7 @@ def _stream(store, grid, o, w, sched, contacts, progress):
             if current is not None:
                 acc.end_cycle()
             current = fr.cycle
+            acc.start_cycle(int(current))
         x, z = _clip_to_box(store, k, fr.pos)
         vx, vz = fr.vel[:, 0], fr.vel[:, 2]
         amounts = np.stack([vol, vol * vx, vol * vz, vol * vx * vx, vol * vx * vz, vol * vz * vz], axis=1)
@@ -252,6 +276,37 @@ def _stream(store, grid, o, w, sched, contacts, progress):
     acc.end_cycle()
     bar.close()
     return {"acc": acc, "drift": drift}
+
+
+def _write_phase_blocks(f, acc, has_contacts, units) -> None:
+    """/phase_blocks: phase means of each block of consecutive cycles (the bootstrap over cycles resamples blocks)."""
+    used = acc.pb_n.sum(axis=1) > 0
+    n = acc.pb_n[used]
+    if not np.all(n > 0):
+        return  # a block lacks a phase bin: uneven sampling, no block means
+    g = f.create_group("phase_blocks")
+    blocks = np.flatnonzero(used)
+    for k, name in enumerate(PB_OUT):
+        d = g.create_dataset(name, shape=(len(blocks),) + acc.pb_sum.shape[1:2] + acc.pb_sum.shape[3:], dtype=np.float32,
+                             chunks=(1,) + acc.pb_sum.shape[1:2] + acc.pb_sum.shape[3:], compression="gzip", shuffle=True)
+        for i, blk in enumerate(blocks):  # one block at a time: memory does not grow with the cycles
+            d[i] = acc.pb_sum[blk, :, k] / acc.pb_n[blk][:, None, None]
+        if name.startswith("sigma"):
+            d.attrs["units"] = units
+    g.create_dataset("cycles_per_block", data=n[:, 0])
+    g.attrs["stress"] = ("total: kinetic + contact" if has_contacts else
+                         "kinetic only (no /contacts in particles.h5)")
+    g.attrs["layout"] = "(block, phase bin, nz, nx): means over the block's cycles, float32; blocks of consecutive cycles"
+
+
+def _put_total_stress(put, group, qi, mean, se, units, axis=0):
+    """Total stress σ = σᵏ + σᶜ (sigma_xx/xz/zz, compression positive) and total pressure p = tr σ / 2."""
+    take = (lambda a, n: a[qi[n]]) if axis == 0 else (lambda a, n: a[:, qi[n]])
+    for comp in ("xx", "xz", "zz"):
+        put(group, f"sigma_{comp}", take(mean, "t" + comp), take(se, "t" + comp),
+            attrs={"units": units, "long_name": f"total stress {comp} = kinetic + contact (compression positive)"})
+    put(group, "p", 0.5 * take(mean, "ttr"), 0.5 * take(se, "ttr"),
+        attrs={"units": units, "long_name": "total pressure tr(sigma)/2 = p_kin + p_c (in-plane)"})
 
 
 def _write(out, input_hash, case, store, grid, o, d, w, sched, res, has_contacts):
@@ -304,6 +359,7 @@ def _write(out, input_hash, case, store, grid, o, d, w, sched, res, has_contacts
                   attrs={"units": stress_units, "long_name": f"contact stress {comp} (compression positive)"})
         if has_contacts:
             put("cycle_mean", "p_c", 0.5 * mean[qi["ctr"]], 0.5 * se[qi["ctr"]], attrs={"units": stress_units})
+            _put_total_stress(put, "cycle_mean", qi, mean, se, stress_units)
         psi, div = stream_function(mean[qi["jx"]], mean[qi["jz"]], grid)
         put("cycle_mean", "psi", psi)
         put("cycle_mean", "vorticity", vorticity(vx, vz, grid))
@@ -340,6 +396,8 @@ def _write(out, input_hash, case, store, grid, o, d, w, sched, res, has_contacts
         put("phase", "p_kin", 0.5 * pmean[:, qi["str"]], 0.5 * pse[:, qi["str"]])
         if has_contacts:
             put("phase", "p_c", 0.5 * pmean[:, qi["ctr"]], 0.5 * pse[:, qi["ctr"]], attrs={"units": stress_units})
+            _put_total_stress(put, "phase", qi, pmean[:, :], pse[:, :], stress_units, axis=1)
+        _write_phase_blocks(f, acc, has_contacts, stress_units)
         f["phase"].create_dataset("count", data=count)
         f["phase/count"].dims[0].attach_scale(f["phase/phase"])
         f["phase"].attrs["averaging"] = "bin k centred on 2 pi k / N; one frame per bin per cycle"

@@ -172,6 +172,8 @@ def run(args) -> int:
     if not args.keep_dumps:
         for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
             (dem / name).unlink(missing_ok=True)
+        for f in dem.glob(gen.VIRIAL + "*"):
+            f.unlink()
         shutil.rmtree(dem / gen.PLATE, ignore_errors=True)
         shutil.rmtree(dem / EULER_DIR, ignore_errors=True)
         for f in dem.glob("restart.*.bin"):  # checkpoints; restart.final stays

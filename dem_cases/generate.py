@@ -23,6 +23,7 @@ SCREEN = "screen.txt"
 DUMP = "dump.particles"
 PAIRS = "dump.pairs"
 WALLS = "dump.walls"
+VIRIAL = "dump.virial"   # a resumed run writes dump.virial.<restart step> (fix ave/time cannot append)
 PLATE = "plate"           # plate/bottom_<step>.stl
 MESH_DIR = "mesh"
 RESTART_PATTERN = "restart.*.bin"  # one file per checkpoint, named by step
@@ -120,6 +121,7 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
         "period": _fmt(p.period), "plate_v0": _fmt(p.amplitude * p.omega),
         "pair_file": PAIRS, "wall_file": WALLS,
         "euler_dir": EULER_DIR, "euler_cell_relative": _fmt(CELL_SIZE_RELATIVE),
+        "virial_file": VIRIAL + (f".{resume_from.split('.')[1]}" if resume_from else ""),
     }
     sub = lambda name: Template(template_text(name)).substitute(v)  # noqa: E731
     v["start_block"] = sub("resume.in") if resume_from else sub("create.in")

@@ -121,6 +121,23 @@ def force_unit_n(units: Units, density: float) -> float:
     return density * units.length_m**3 * units.g
 
 
+def read_virial(dem_dir: Path, want: np.ndarray, unit_nm: float) -> np.ndarray:
+    """LIGGGHTS' whole-box pair virial Σ r_ij f_ij (xx, zz, xz) at the frame steps, in paper units.
+
+    From `fix ave/time` files dump.virial (and dump.virial.<step> of resumed runs; the later file
+    wins for a step both hold). NaN for frames no file holds (e.g. a run from before this output).
+    """
+    out = np.full((len(want), 3), np.nan)
+    index = {int(s): k for k, s in enumerate(want)}
+    files = sorted(dem_dir.glob("dump.virial*"), key=lambda f: int(f.name.split(".")[-1]) if f.name.count(".") > 1 else -1)
+    for fv in files:
+        for line in fv.read_text().splitlines():
+            a = line.split()
+            if len(a) == 4 and not line.startswith("#") and int(a[0]) in index:
+                out[index[int(a[0])]] = [float(v) / unit_nm for v in a[1:]]
+    return out
+
+
 def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
     """Per-frame contact lists; forces on grain i in paper force units, branch vectors in paper lengths."""
     fu = force_unit_n(units, p.density)
@@ -158,7 +175,7 @@ def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
         return np.concatenate([r[k] for r in rows]) if rows else np.zeros(shape)
 
     return {
-        "force_unit_N": fu,
+        "force_unit_N": fu, "virial": read_virial(dem_dir, want, fu * L),
         "pair": {"offsets": np.array(poff), "i": cat(pair_rows, 0, (0,)), "j": cat(pair_rows, 1, (0,)),
                  "force": cat(pair_rows, 2, (0, 3)), "branch": cat(pair_rows, 3, (0, 3))},
         "wall": {"offsets": np.array(woff), "i": cat(wall_rows, 0, (0,)), "wall": cat(wall_rows, 1, (0,)),
@@ -211,6 +228,10 @@ def _write_contacts(f, ct: dict, arr: dict) -> None:
     cg.attrs["wall_names"] = np.array([w.encode() for w in WALL_NAMES])
     cg.create_dataset("step", data=arr["step"])
     cg.create_dataset("time", data=arr["time"])
+    v = cg.create_dataset("liggghts_pair_virial", data=ct["virial"])
+    v.attrs["columns"] = "xx zz xz"
+    v.attrs["definition"] = ("LIGGGHTS compute pressure (virial) x domain volume: sum over grain pairs of r_ij f_ij "
+                             "(paper force x length units); NaN where not recorded; the check of /contacts/pair")
     for kind in ("pair", "wall"):
         sg = cg.create_group(kind)
         for k, v in ct[kind].items():

@@ -100,7 +100,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "seed": I(1, 0, 2**31 - 1, "random seed (mapped to a LIGGGHTS prime > 10000)"),
         "timestep_fraction": F(0.15, 0.001, 2.0, "DEM step as a fraction of the Rayleigh time"),
         "frame": C("box", "box", "lab", doc="vibrate by modulated gravity (box) or a moving mesh (lab)"),
-        "record_contacts": Field(bool, False, doc="dump per-contact forces for the contact stress"),
+        "record_contacts": Field(bool, True, doc="dump per-contact forces for the contact stress (most of the pressure in a dense bed)"),
         "euler_check": Field(bool, False, doc="also record LIGGGHTS's own fix ave/euler cell averages (box frame)"),
     },
     "cg": {
