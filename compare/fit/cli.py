@@ -1,10 +1,13 @@
-"""`granconv fit {A,B} FIELDS.h5 --case CASE.toml --out FIT.json [--method equation|forward|both]`.
+"""`granconv fit {A,B} FIELDS.h5 [MORE.h5 ...] --case CASE.toml --out FIT.json [--method equation|forward|both|constitutive|all]`.
 
 Fits model A's T, R (χ, b on request) or model B's c0², μ, τ (ρc, β on request) to
 coarse-grained (or any shared-layout) fields: method 1 equation-based (compare.fit.equation),
-method 2 forward through the solver (compare.fit.forward), started from method 1. Writes
+method 2 forward through the solver (compare.fit.forward), started from method 1; method 3
+constitutive (compare.fit.constitutive): each coefficient from its own relation in the measured
+total stress (needs fields with contacts; several fields files = seeds of one case). Writes
 one JSON with both methods' values, uncertainties, misfit, wall time and convergence flag;
-`best` is the forward result when it ran and converged, else the equation result. A fit
+`best` is the forward result when it ran and converged, else the constitutive one when it ran
+and converged, else the equation result. A fit
 that does not converge keeps its best estimate, says so on stderr and in the JSON
 (`converged: false`), and the report flags it. The output is skipped when up to date and set
 aside (never overwritten) when made from other inputs.
@@ -28,11 +31,13 @@ from compare.fit.equation import N_BOOT, fit_equation
 
 def add_arguments(p) -> None:
     p.add_argument("model", choices=["A", "B"], help="continuum model whose coefficients are fitted")
-    p.add_argument("fields", help="coarse-grained fields.h5 (phase-resolved)")
+    p.add_argument("fields", nargs="+", help="coarse-grained fields.h5 (phase-resolved); several (seeds of one case) "
+                   "for --method constitutive")
     p.add_argument("--case", required=True, help="the case file the fields belong to")
     p.add_argument("--out", required=True, help="output JSON (fit_A.json / fit_B.json)")
-    p.add_argument("--method", choices=["equation", "forward", "both"], default="both",
-                   help="equation-based (fast), forward through the solver (accurate), or both (default)")
+    p.add_argument("--method", choices=["equation", "forward", "both", "constitutive", "all"], default="both",
+                   help="equation-based (fast), forward through the solver (accurate), both (default), constitutive "
+                        "(from the measured stress), or all three")
     p.add_argument("--free", default=None,
                    help="comma-separated parameters to fit (A: T,R[,chi,b]; B: c0_sq,mu,tau[,rho_c,beta])")
     p.add_argument("--nx", type=int, default=None, help="forward fit: solver cells across (default: continuum.nx)")
@@ -52,10 +57,12 @@ def _positive(name, v, lo=1):
 ALGO_VERSION = 2  # bump when a fit method changes, so older fit files count as stale
 
 
-def fit_input_hash(fields_attrs: dict, case: dict, args) -> str:
+def fit_input_hash(fields_attrs: dict, case: dict, args, more_attrs=()) -> str:
     opts = {k: getattr(args, k) for k in ("model", "method", "free", "nx", "nz", "cycles", "average_cycles",
                                           "max_solves", "boot")}
-    return config_hash("fit", ALGO_VERSION, opts, str(fields_attrs.get("input_hash", "")), case_config(case))
+    more = [str(a.get("input_hash", "")) for a in more_attrs]
+    return config_hash("fit", ALGO_VERSION, opts, str(fields_attrs.get("input_hash", "")), case_config(case),
+                       *([more] if more else []))
 
 
 def stored_json_hash(path: Path) -> str | None:
@@ -80,6 +87,11 @@ def forward_settings(case: dict, model: str, args) -> dict:
 
 
 def run_fit(model: str, fields_path, case_path, out, *, args) -> dict:
+    paths = list(fields_path) if isinstance(fields_path, (list, tuple)) else [fields_path]
+    if len(paths) > 1 and args.method != "constitutive":
+        raise InputError(f"{len(paths)} fields files given with --method {args.method}; allowed: several fields files "
+                         "only with --method constitutive (one file otherwise)")
+    fields_path = paths[0]
     case = load_case(case_path)
     free = parse_free(model, args.free)
     for name in ("nx", "nz", "cycles", "average_cycles", "max_solves"):
@@ -87,16 +99,27 @@ def run_fit(model: str, fields_path, case_path, out, *, args) -> dict:
     _positive("boot", args.boot, 0)
     fs = read_fields(fields_path, "fields")
     notes = check_same_case(case, fs.attrs, fields_path, "fields")
+    more = [read_fields(p, "fields") for p in paths[1:]]
+    for p, f in zip(paths[1:], more):
+        notes += check_same_case(case, f.attrs, p, "fields")
     out = Path(out)
-    h = fit_input_hash(fs.attrs, case, args)
+    h = fit_input_hash(fs.attrs, case, args, [f.attrs for f in more])
     if out.exists() and not args.force and stored_json_hash(out) == h:
         print(f"granconv fit: {out} is up to date (skipped)")
         return json.loads(out.read_text())
     methods = {}
-    eq = fit_equation(fs, case, model, free, n_boot=args.boot)
-    if args.method in ("equation", "both"):
+    if args.method == "constitutive":
+        eq = None
+    else:
+        eq = fit_equation(fs, case, model, free, n_boot=args.boot)
+    if args.method in ("equation", "both", "all"):
         methods["equation"] = eq.to_dict()
-    if args.method in ("forward", "both"):
+    if args.method in ("constitutive", "all"):
+        from compare.fit.constitutive import fit_constitutive
+        maps = out.with_name(out.stem + "_constitutive.h5")
+        methods["constitutive"] = fit_constitutive([fs] + more, case, model, free, n_boot=args.boot,
+                                                   maps_path=maps, maps_hash=h).to_dict()
+    if args.method in ("forward", "both", "all"):
         from compare.fit.forward import default_forward, fit_forward
         st = forward_settings(case, model, args)
         bar = _bar(args.max_solves)
@@ -117,19 +140,16 @@ def run_fit(model: str, fields_path, case_path, out, *, args) -> dict:
         finally:
             if bar:
                 bar.close()
-    if "forward" in methods and methods["forward"]["converged"]:
-        best_name = "forward"
-    elif "equation" in methods and methods["equation"]["converged"]:
-        best_name = "equation"
-    else:
-        best_name = "forward" if "forward" in methods else "equation"
+    order = [m for m in ("forward", "constitutive", "equation") if m in methods]
+    best_name = next((m for m in order if methods[m]["converged"] and methods[m]["params"]), order[0])
     best = methods[best_name]
-    if not best["params"]:
+    if not best["params"] and eq is not None:
         best_name, best = "equation", eq.to_dict()
     result = {
         "stage": "fit", "model": model, "input_hash": h, "code_version": code_version(),
         "case_name": case["name"], "case_hash": config_hash(case_config(case)),
         "fields": str(fields_path), "fields_input_hash": str(fs.attrs.get("input_hash", "")),
+        "more_fields": [str(p) for p in paths[1:]],
         "case_setting_differences": notes, "free": list(free), "methods": methods,
         "best_method": best_name, "best": best["params"], "converged": bool(best["converged"]),
         "message": best["message"],

@@ -21,6 +21,7 @@ from granconv.artifacts import atomic_h5, write_json_atomic
 from granconv.case import case_config, validate
 from granconv.fields import read_fields, write_grid, write_var
 
+from compare.fit.constitutive import fit_constitutive, model_stress
 from compare.fit.equation import fit_equation
 from compare.fit.forward import default_forward, fit_forward
 
@@ -68,6 +69,73 @@ def twin_file(path, case, model, noise=0.0, seed=0):
     return read_fields(path)
 
 
+def twin_stress(sol, case, model) -> dict:
+    """The twin's stress per phase from the model's own constitutive law on the solution's (ρ, v).
+
+    The solver carries no stress (and no contacts): Π = P(ρ) I − η[(∇v + ∇vᵀ) + (χ − 1)∇·v I],
+    P = Tρ/(1 − bρ), η = ρ/R (model A) or P = c0²ρ, η = ρμ, χ = 0 (model B); the same law the
+    constitutive fit assumes, so this tests the estimator (masks, weights, strain rates, the
+    profile over b, bootstrap), not the solver. τ is the exception: it comes from the solution's
+    own momentum balance with this stress (compare.fit.constitutive.stress_balance).
+    """
+    rho = np.asarray(sol.phase["rho"], float)
+    vx, vz = (np.nan_to_num(np.asarray(sol.phase[n], float)) for n in ("vx", "vz"))
+    if model == "A":
+        c = case["continuum"]
+        P, visc, chi = c["T"] * rho / (1.0 - c["b"] * rho), 1.0 / c["R"], c["chi"]
+    else:
+        P, visc, chi = case["derived"]["c0_sq"] * rho, case["derived"]["mu"], 0.0
+    st = model_stress(rho, vx, vz, sol.grid, P, visc, chi)
+    st["p"] = 0.5 * (st["sigma_xx"] + st["sigma_zz"])
+    return st
+
+
+def constitutive_twin_file(path, case, model, noise=0.0, seed=0):
+    """Solver fields plus the twin stress (phase and cycle mean), optionally with noise on every field."""
+    from continuum.api import solve_case
+    sol = solve_case(case, model)
+    st = twin_stress(sol, case, model)
+    rng = np.random.default_rng(seed)
+
+    def noisy(a):
+        if not noise:
+            return a, None
+        s = noise * float(np.sqrt(np.nanmean(a**2)))
+        return a + s * rng.standard_normal(a.shape), np.full(a.shape, s)
+    with atomic_h5(path, input_hash=f"twin-constitutive-{model}-{noise}", case=case_config(case), stage="solve") as f:
+        write_grid(f, sol.grid)
+        for name in ("rho", "jx", "jz"):
+            write_var(f, "cycle_mean", name, np.asarray(sol.cycle_mean[name], float))
+        ph = sol.phase["phase"]
+        fields = {n: np.asarray(sol.phase[n], float) for n in ("rho", "vx", "vz")}
+        for name, a in list(fields.items()) + list(st.items()):
+            a, err = noisy(a) if name != "rho" else (a, None)
+            write_var(f, "phase", name, a, stderr=err, phase=ph)
+            if name in st:
+                write_var(f, "cycle_mean", name, a.mean(axis=0))
+    return read_fields(path)
+
+
+def constitutive_runs(n_ref: int, noises) -> list[dict]:
+    """The constitutive route on twins of both models: relative errors of every coefficient, cost."""
+    truths = [("A", {"T": 10.0, "R": 1.0, "b": 0.5, "chi": 0.5}), ("B", {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0})]
+    runs = []
+    tmp = Path(tempfile.mkdtemp())
+    for model, truth in truths:
+        case = bench_case(model, n_ref, truth)
+        prior = bench_case(model, n_ref, {k: v * (0.7 if i % 2 == 0 else 1.5) for i, (k, v) in enumerate(truth.items())})
+        for noise in noises:
+            fs = constitutive_twin_file(tmp / f"c{model}{noise}.h5", case, model, noise)
+            r = fit_constitutive([fs], prior, model, tuple(truth), n_boot=50)
+            runs.append({"model": model, "noise": noise, "method": "constitutive", "grid": n_ref,
+                         "wall_s": r.wall_time_s, "cpu_s": r.cpu_time_s, "rel_err": _rel_err(r.values, truth),
+                         "values": r.values, "stderr": r.stderr, "stderr_bootstrap": r.stderr_bootstrap,
+                         "fve": {k: v["fve"] for k, v in r.extra["relations"].items()},
+                         "converged": r.converged, "message": r.message})
+            print(json.dumps(runs[-1]), flush=True)
+    return runs
+
+
 def _rel_err(values, truth):
     return {n: abs(values[n] / t - 1) for n, t in truth.items()}
 
@@ -102,6 +170,7 @@ def run(quick=False) -> dict:
                                     "stderr_bootstrap": fw.stderr_bootstrap, "converged": fw.converged,
                                     "solver_calls": fw.extra["solver_calls"], "misfit": fw.misfit})
                 print(json.dumps(out["runs"][-1]), flush=True)
+    out["runs"] += constitutive_runs(n_ref, noises)
     return out
 
 
@@ -117,11 +186,11 @@ def plot(res: dict, path: Path) -> None:
         runs = [r for r in res["runs"] if r["model"] == model]
         for r in runs:
             err = max(max(r["rel_err"].values()), floor)
-            mk = "o" if r["method"] == "equation" else ("s" if r["grid"] == res["n_ref"] else "D")
+            mk = {"equation": "o", "constitutive": "^"}.get(r["method"], "s" if r["grid"] == res["n_ref"] else "D")
             col = "#1f77b4" if r["noise"] == 0 else "#d62728"
             cost = r.get("cpu_s") or r["wall_s"]
             ax.loglog(cost, err, mk, color=col, ms=8, mfc=col if r["converged"] else "white", mew=1.5)
-            lab = ("equation" if r["method"] == "equation" else f"forward {r['grid']}²") + \
+            lab = (r["method"] if r["method"] != "forward" else f"forward {r['grid']}²") + \
                 (f", noise {r['noise']:.0%}" if r["noise"] else "") + ("" if r["converged"] else " (not conv.)")
             dy = 1.6 if r["noise"] else 0.55
             ax.annotate(lab, (cost, err), textcoords="offset points", xytext=(7, 9 if r["noise"] else -12),
@@ -139,8 +208,9 @@ def plot(res: dict, path: Path) -> None:
         ax.grid(alpha=0.25, which="both")
         ax.set_ylim(floor / 3, 100)
     axes[0].set_ylabel("largest relative parameter error (≤ 1e-8 drawn at 1e-8)")
-    fig.suptitle("Fit accuracy against cost — circles: equation-based; squares: forward on the twin's grid; "
-                 "diamonds: forward on a 2× coarser grid; blue: noise-free, red: 2 % noise", fontsize=10)
+    fig.suptitle("Fit accuracy against cost — circles: equation-based; triangles: constitutive (twin stress from the "
+                 "model's law); squares: forward on the twin's grid;\ndiamonds: forward on a 2× coarser grid; "
+                 "blue: noise-free, red: 2 % noise", fontsize=10)
     fig.savefig(path, dpi=140, bbox_inches="tight", facecolor="white")
     plt.close(fig)
 
@@ -149,7 +219,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small grids, no noise (for the bench test)")
     ap.add_argument("--out", default=str(ROOT / "docs"), help="docs directory (bench/fit.json, figures/...)")
+    ap.add_argument("--constitutive-only", action="store_true",
+                    help="only the constitutive twins (20² cells, 0 and 2 %% noise) → bench/fit_constitutive_twin.json")
     a = ap.parse_args(argv)
+    if a.constitutive_only:
+        runs = constitutive_runs(12 if a.quick else 20, (0.0,) if a.quick else (0.0, 0.02))
+        write_json_atomic(Path(a.out) / "bench" / "fit_constitutive_twin.json", {"runs": runs})
+        return 0
     res = run(a.quick)
     docs = Path(a.out)
     (docs / "bench").mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,168 @@
+"""Three fit methods on the same DEM fields: constitutive, equation (momentum residual), forward.
+
+    PYTHONPATH=. python studies/fit_methods/compare_methods.py CASE.toml FIELDS.h5 [MORE.h5 ...]
+
+Writes docs/bench/fit_methods_dem.json and docs/figures/compare_fit_methods_dem.png: the measured
+pressure against density with the fitted laws, T(φ), b(φ) and the fraction of variance explained
+per phase bin, the pressure relation's residual map, and each method's misfit and CPU cost.
+The forward fit is attempted on the case grid and recorded as not run when the solver refuses it.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from granconv.artifacts import write_json_atomic
+from granconv.case import load_case
+from granconv.errors import InputError
+from granconv.fields import read_fields
+
+from compare.fit.common import DEFAULT_FREE, case_value
+from compare.fit.constitutive import fit_constitutive
+from compare.fit.equation import fit_equation
+
+ROOT = Path(__file__).resolve().parents[2]
+FREE = {"A": ("T", "R", "b"), "B": DEFAULT_FREE["B"]}
+
+
+def forward_attempt(fs, case, model, free, start):
+    from compare.fit.forward import default_forward, fit_forward
+    c = case["continuum"]
+    t0 = time.process_time()
+    try:
+        fw = fit_forward(fs, case, model, free, start, forward=default_forward(model, nx=c["nx"], nz=c["nz"]),
+                         grid_note=f"{c['nx']}x{c['nz']}", fallback=start, max_nfev=10, n_boot=0)
+        return fw.to_dict()
+    except InputError as e:
+        return {"method": "forward", "params": {}, "converged": False, "message": f"not run: {e}",
+                "cpu_time_s": time.process_time() - t0, "misfit": None}
+
+
+def run(case_path, paths) -> dict:
+    case = load_case(case_path)
+    fss = [read_fields(p) for p in paths]
+    out = {"case": str(case_path), "fields": [str(p) for p in paths], "models": {}}
+    for model in ("A", "B"):
+        free = FREE[model]
+        res = {}
+        eq = fit_equation(fss[0], case, model, tuple(n for n in free if n != "b"))
+        res["equation"] = eq.to_dict()
+        maps = Path(paths[0]).with_name(f"fit_{model}_constitutive_maps.h5")
+        res["constitutive_seed1"] = fit_constitutive(fss[:1], case, model, free, maps_path=maps).to_dict()
+        if len(fss) > 1:
+            res["constitutive_all_seeds"] = fit_constitutive(fss, case, model, free).to_dict()
+        start = {n: case_value(case, n) for n in free if n != "b"}
+        res["forward"] = forward_attempt(fss[0], case, model, tuple(start), start)
+        out["models"][model] = res
+        print(model, json.dumps({k: (v["params"], v["converged"], v["message"][:200]) for k, v in res.items()},
+                                default=str), flush=True)
+    return out
+
+
+def _pressure_panel(ax, fs, fit):
+    rho = np.asarray(fs.get("cycle_mean", "rho"))
+    p = np.asarray(fs.get("cycle_mean", "p"))
+    share = np.asarray(fs.get("cycle_mean", "p_c")) / np.where(p > 0, p, np.nan)
+    m = rho >= 0.01
+    sc = ax.scatter(rho[m], p[m], c=share[m], s=6, cmap="viridis", vmin=0.5, vmax=1.0)
+    r = np.linspace(0.01, rho.max(), 200)
+    ex = fit["extra"]
+    T, b = fit["params"]["T"]["value"], fit["params"]["b"]["value"]
+    ax.plot(r, T * r / (1 - b * r), "r-", lw=1.2, label=f"all phase bins: T = {T:.3g}, b = {b:.3g}")
+    cm = ex["pressure_cycle_mean"]
+    ax.plot(r, cm["T"] * r / (1 - cm["b"] * r), "k--", lw=1.2,
+            label=f"cycle mean: T = {cm['T']:.3g}, b = {cm['b']:.3g} (FVE {cm['fve']:.2f})")
+    b0 = ex["pressure_with_b_0"]
+    ax.plot(r, b0["T"] * r, "b:", lw=1.2, label=f"b = 0: T = {b0['T']:.3g} (FVE {b0['fve']:.2f})")
+    ax.set_ylim(0, np.nanmax(p[m]) * 1.1)
+    ax.set_xlabel("cycle-mean solid fraction ρ")
+    ax.set_ylabel("cycle-mean total pressure p")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.figure.colorbar(sc, ax=ax, label="contact share p_c / p")
+    ax.set_title("model A pressure law against the measured stress", fontsize=9)
+
+
+def _phase_panel(ax, fit):
+    rel = fit["extra"]["relations"]
+    pp = rel["pressure"]["per_phase"]
+    k = [q["phase_bin"] for q in pp if "theta" in q]
+    n = len(pp)
+    phase = 2 * np.pi * np.array(k) / n
+    ax.plot(phase, [q["fve"] for q in pp if "theta" in q], "o-", label="pressure law (T, b per bin)")
+    dp = rel["deviatoric"]["per_phase"]
+    ax.plot(phase, [q["fve"] for q in dp if "theta" in q], "s-", label="deviatoric law (1/R per bin)")
+    ax.axhline(0.5, color="grey", ls="--", lw=0.8)
+    ax2 = ax.twinx()
+    ax2.semilogy(phase, [max(q["theta"][0], 1e-3) for q in pp if "theta" in q], "r^:", label="T per bin")
+    ax2.set_ylabel("T per phase bin (red)", color="r")
+    ax.set_xlabel("phase ωt (rad)")
+    ax.set_ylabel("fraction of variance explained")
+    ax.set_ylim(-0.2, 1.05)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title("per phase bin: where the laws hold in the cycle", fontsize=9)
+
+
+def _cost_panel(ax, res):
+    labels, fve, cost = [], [], []
+    for model, r in res["models"].items():
+        for name, m in r.items():
+            if m.get("misfit") is None:
+                continue
+            labels.append(f"{model} {name.replace('_', ' ')}")
+            fve.append(1 - m["misfit"])
+            cost.append(m.get("cpu_time_s") or np.nan)
+    y = np.arange(len(labels))
+    ax.barh(y, fve, color=["#1f77b4" if "constitutive" in lab else "#ff7f0e" for lab in labels])
+    for yi, c in zip(y, cost):
+        ax.text(0.02, yi, f"{c:.1f} s CPU", va="center", fontsize=7, color="white")
+    ax.set_yticks(y, labels, fontsize=7)
+    ax.axvline(0.5, color="grey", ls="--", lw=0.8)
+    ax.set_xlim(min(-0.1, np.nanmin(fve) - 0.05), 1)
+    ax.set_xlabel("explained fraction (constitutive: worst relation; equation: 1 − misfit)")
+    ax.set_title("which method explains the DEM data, at what cost", fontsize=9)
+
+
+def plot(res, fs, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import h5py
+    import matplotlib.pyplot as plt
+    fit = res["models"]["A"]["constitutive_seed1"]
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.4), constrained_layout=True)
+    _pressure_panel(axes[0], fs, fit)
+    _phase_panel(axes[1], fit)
+    with h5py.File(fit["extra"]["residual_maps"]) as f:
+        rel = f["cycle_mean/pressure_resid_rel"][()]
+        width, height = float(f["grid"].attrs["width"]), float(f["grid"].attrs["height"])
+    im = axes[2].imshow(rel, origin="lower", vmin=0, vmax=1, extent=[0, width, 0, height], cmap="magma")
+    fig.colorbar(im, ax=axes[2], label="rms residual / rms p per cell")
+    axes[2].set_title("pressure law: residual map (all phase bins)", fontsize=9)
+    axes[2].set_xlabel("x")
+    axes[2].set_ylabel("z")
+    _cost_panel(axes[3], res)
+    fig.suptitle("Default DEM case (Γ = 3, 25 Hz, 761 grains): constitutive fits from the total stress against "
+                 "the momentum-residual fit", fontsize=10)
+    fig.savefig(path, dpi=130, facecolor="white")
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    out = ROOT / "docs" / "bench" / "fit_methods_dem.json"
+    if argv[:1] == ["--plot-only"]:  # redraw from the stored results
+        res = json.loads(out.read_text())
+        plot(res, read_fields(res["fields"][0]), ROOT / "docs" / "figures" / "compare_fit_methods_dem.png")
+        return 0
+    case_path, paths = argv[0], argv[1:]
+    res = run(case_path, paths)
+    write_json_atomic(out, res)
+    plot(res, read_fields(paths[0]), ROOT / "docs" / "figures" / "compare_fit_methods_dem.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
