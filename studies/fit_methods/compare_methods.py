@@ -72,7 +72,7 @@ def _pressure_panel(ax, fs, fit):
     r = np.linspace(0.01, rho.max(), 200)
     ex = fit["extra"]
     T, b = fit["params"]["T"]["value"], fit["params"]["b"]["value"]
-    ax.plot(r, T * r / (1 - b * r), "r-", lw=1.2, label=f"all phase bins: T = {T:.3g}, b = {b:.3g}")
+    ax.plot(r, T * r / (1 - b * r), "r-", lw=1.2, label=f"all phase bins (1/σ weights): T = {T:.3g}, b = {b:.3g}")
     cm = ex["pressure_cycle_mean"]
     ax.plot(r, cm["T"] * r / (1 - cm["b"] * r), "k--", lw=1.2,
             label=f"cycle mean: T = {cm['T']:.3g}, b = {cm['b']:.3g} (FVE {cm['fve']:.2f})")
@@ -107,23 +107,31 @@ def _phase_panel(ax, fit):
 
 
 def _cost_panel(ax, res):
-    labels, fve, cost = [], [], []
+    """Explained fraction of every relation (constitutive) and of the momentum balance (equation), with CPU cost."""
+    rows = []
     for model, r in res["models"].items():
         for name, m in r.items():
-            if m.get("misfit") is None:
-                continue
-            labels.append(f"{model} {name.replace('_', ' ')}")
-            fve.append(1 - m["misfit"])
-            cost.append(m.get("cpu_time_s") or np.nan)
-    y = np.arange(len(labels))
-    ax.barh(y, fve, color=["#1f77b4" if "constitutive" in lab else "#ff7f0e" for lab in labels])
-    for yi, c in zip(y, cost):
-        ax.text(0.02, yi, f"{c:.1f} s CPU", va="center", fontsize=7, color="white")
-    ax.set_yticks(y, labels, fontsize=7)
+            if name == "forward":
+                rows.append((f"{model} forward", np.nan, m.get("cpu_time_s"), "not run: grid " + m["message"].split("allowed: ")[-1][:-1]))
+            elif name == "equation":
+                rows.append((f"{model} equation (momentum residual)", 1 - m["misfit"], m["cpu_time_s"], ""))
+            else:
+                for rel, v in m["extra"]["relations"].items():
+                    rows.append((f"{model} {name.replace('constitutive_', 'constit. ').replace('_', ' ')}: {rel}",
+                                 v["fve"], m["cpu_time_s"], ""))
+    y = np.arange(len(rows))[::-1]
+    for yi, (lab, f, cost, note) in zip(y, rows):
+        col = "#1f77b4" if "constit" in lab else ("#ff7f0e" if "equation" in lab else "#999999")
+        if np.isfinite(f):
+            ax.barh(yi, max(f, -0.45), color=col)
+        txt = (f"{f:.2f}" if np.isfinite(f) else note) + (f"   ({cost:.1f} s CPU)" if cost else "")
+        ax.text(0.52, yi, txt, va="center", fontsize=6.5)
+    ax.set_yticks(y, [r[0] for r in rows], fontsize=6.5)
     ax.axvline(0.5, color="grey", ls="--", lw=0.8)
-    ax.set_xlim(min(-0.1, np.nanmin(fve) - 0.05), 1)
-    ax.set_xlabel("explained fraction (constitutive: worst relation; equation: 1 − misfit)")
-    ax.set_title("which method explains the DEM data, at what cost", fontsize=9)
+    ax.axvline(0.0, color="black", lw=0.5)
+    ax.set_xlim(-0.5, 1.0)
+    ax.set_xlabel("fraction of variance explained (bars clipped at −0.45)")
+    ax.set_title("each method on the same fields: explained fraction and cost", fontsize=9)
 
 
 def plot(res, fs, path):
@@ -132,7 +140,8 @@ def plot(res, fs, path):
     import h5py
     import matplotlib.pyplot as plt
     fit = res["models"]["A"]["constitutive_seed1"]
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 4, figsize=(21, 4.8), constrained_layout=True,
+                             gridspec_kw={"width_ratios": [1.1, 1.0, 0.8, 1.3]})
     _pressure_panel(axes[0], fs, fit)
     _phase_panel(axes[1], fit)
     with h5py.File(fit["extra"]["residual_maps"]) as f:

@@ -30,7 +30,8 @@ BASE = {
     "box": {"width_mm": 30.0, "height_mm": 45.0, "gap_mm": 1.2},
     "grains": {"diameter_mm": 1.0, "size_spread": 0.1},
     "fill": {"layers": 25},
-    "run": {"settle_time_s": 0.05, "cycles": 3, "transient_cycles": 1, "phases_per_cycle": 16, "frame": "box"},
+    "run": {"settle_time_s": 0.05, "cycles": 3, "transient_cycles": 1, "phases_per_cycle": 16, "frame": "box",
+            "record_contacts": False},  # the frame/MPI numbers compare primitive box walls with lab meshes
 }
 
 
@@ -209,6 +210,23 @@ def test_lab_vs_box_and_mpi(tmp, size):
                                  "np2_speedup_lab": rows["lab_np2"]["M_particle_steps_per_s"] / rows["lab_np1"]["M_particle_steps_per_s"]}
 
 
+def test_contact_recording_cost(tmp):
+    """Contacts on (mesh walls + pair/wall local dumps + virial) against off (primitive walls), side by side."""
+    import concurrent.futures as cf
+
+    cases = {c: make_case(tmp, f"contacts_{c}", run__record_contacts=c, run__cycles=8) for c in (True, False)}
+    with cf.ThreadPoolExecutor(2) as ex:  # side by side: the same load on both
+        fut = {c: ex.submit(dem, cases[c], tmp / f"contacts_{c}") for c in cases}
+        res = {c: f.result() for c, f in fut.items()}
+    for c, (wall, st, proc) in res.items():
+        assert proc.returncode == 0, proc.stderr
+    on, off = res[True], res[False]
+    RESULTS["contacts"] = {"grains": 761, "cycles": 8, "wall_on_s": on[0], "wall_off_s": off[0],
+                           "wall_ratio": on[0] / off[0],
+                           "vibration_loop_ratio": on[1]["loop_times"][-1] / off[1]["loop_times"][-1],
+                           "settle_loop_ratio": on[1]["loop_times"][0] / off[1]["loop_times"][0]}
+
+
 def test_zz_write_table():
     from granconv.artifacts import write_json_atomic
 
@@ -236,6 +254,10 @@ def test_zz_write_table():
                   f"  box np2 {f['box_np2']['M_particle_steps_per_s']:.2f}  lab np1 {f['lab_np1']['M_particle_steps_per_s']:.2f}"
                   f"  lab np2 {f['lab_np2']['M_particle_steps_per_s']:.2f}  box/lab {f['box_over_lab_np1']:.2f}x (np1)"
                   f" {f['box_over_lab_np2']:.2f}x (np2)  np2 speedup box {f['np2_speedup_box']:.2f}x lab {f['np2_speedup_lab']:.2f}x")
+    if "contacts" in res:
+        c = res["contacts"]
+        print(f"  contacts recorded / not: wall {c['wall_ratio']:.2f}x, vibration loop {c['vibration_loop_ratio']:.2f}x, "
+              f"settling loop (mesh walls only) {c['settle_loop_ratio']:.2f}x")
     if "timestep" in res:
         t = res["timestep"]
         print(f"  largest stable step: {t['largest_stable_fraction']} of the Rayleigh time "
