@@ -14,8 +14,7 @@ from scipy.integrate import cumulative_trapezoid
 
 from granconv.fields import read_fields
 
-from tests.conftest import run_cli
-from tests.test_dem import needs_liggghts
+from tests.helpers.cli import run_cli
 
 SETTLED = """
 name = "settled"
@@ -54,7 +53,6 @@ def settled(tmp_path_factory):
     return tmp / "run"
 
 
-@needs_liggghts
 def test_contact_lists_reproduce_the_liggghts_pair_virial(settled):
     with h5py.File(settled / "particles.h5") as f:
         c = f["contacts"]
@@ -69,7 +67,6 @@ def test_contact_lists_reproduce_the_liggghts_pair_virial(settled):
         assert np.allclose(ours, vir[k], rtol=0, atol=2e-4 * scale), (k, ours, vir[k])
 
 
-@needs_liggghts
 def test_box_integral_of_the_contact_stress_is_the_virial_plus_the_walls(settled):
     """∫σᶜ dA·gap over the box = the frame mean of LIGGGHTS' pair virial plus the wall contacts' −f⊗b.
 
@@ -93,7 +90,6 @@ def test_box_integral_of_the_contact_stress_is_the_virial_plus_the_walls(settled
     assert np.allclose(got, expect, rtol=2e-5, atol=0), (got, expect)
 
 
-@needs_liggghts
 def test_settled_packing_is_hydrostatic(settled):
     """Horizontal mean of the total σ_zz = weight of the grains above, within error bars, inside the bed."""
     fs = read_fields(settled / "fields.h5")
@@ -121,7 +117,6 @@ def test_settled_packing_is_hydrostatic(settled):
     assert p_kin.sum() < 0.01 * p.sum()
 
 
-@needs_liggghts
 def test_phase_blocks_average_to_the_phase_means(settled):
     """/phase_blocks (the bootstrap over cycles): cycle-weighted block means are the phase means."""
     fs = read_fields(settled / "fields.h5")
