@@ -20,3 +20,7 @@ def test_fit_accuracy_vs_cost(tmp_path):
               f"forward {fw['cpu_s']:.3g} s CPU ({fw['cpu_s'] / max(eq['cpu_s'], 1e-9):.0f}x), "
               f"max rel error {e_fw:.2g}")
         assert e_fw < 0.01 and e_fw <= e_eq
+        co = next(r for r in runs if r["method"] == "constitutive")
+        e_co = max(co["rel_err"].values())
+        print(f"model {model}: constitutive {co['cpu_s']:.3g} s CPU, max rel error {e_co:.2g}")
+        assert e_co < 0.01  # the twin's stress obeys the model's law; tau from its momentum balance
