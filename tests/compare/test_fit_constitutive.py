@@ -21,7 +21,7 @@ def twin_case(n=10, cycles=4, gamma=1.2, **over):
     sec = {"drive": {"gamma": gamma, "frequency_hz": 5.0},
            "box": {"width_mm": 4 * U5, "height_mm": 4 * U5, "gap_mm": 1.2},
            "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
-                         "average_cycles": 2},
+                         "average_cycles": 2, "converge": "off"},
            "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
     for k, v in over.items():
         sec[k] = {**sec[k], **v}
