@@ -49,6 +49,7 @@ class Solution:
     def converged(self) -> bool:
         """True when the run met a stated criterion (periodic or stationary)."""
         return bool(self.convergence.get("converged", False))
+    provenance: dict = field(default_factory=dict)   # written as attributes (non-scalars as JSON)
 
     @property
     def horizontally_uniform(self) -> bool:
@@ -71,6 +72,8 @@ class Solution:
             "psi_divergence": float(self.stats.get("psi_divergence", math.nan)),
         })
         attrs.update(convergence_attrs(self.convergence))
+        for k, v in self.provenance.items():
+            attrs[k] = v if isinstance(v, (str, int, float)) and not isinstance(v, bool) else canonical_json(v)
         with atomic_h5(path, input_hash=input_hash, case=case_config(case), stage="solve",
                        extra_attrs=attrs) as f:
             write_grid(f, self.grid)
@@ -123,6 +126,12 @@ def build(case: dict, model: str, *, nx=None, nz=None, integrator=None, backend:
     scheme = Scheme(m, grid, periodic=periodic, backend=backend)
     stepper = make_integrator(integrator or c["integrator"], scheme, cfl=c["cfl"])
     return m, grid, scheme, stepper
+
+
+def resolution_grid(case: dict, model: str) -> tuple[int, int]:
+    """The coarsest grid the model's own resolution criterion accepts at the case's parameters."""
+    d = case["derived"]
+    return get_model(model, case).resolution_cells(float(d["continuum_width"]), float(d["continuum_height"]))
 
 
 @dataclass(frozen=True)

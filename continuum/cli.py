@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from granconv.artifacts import set_aside, up_to_date
-from granconv.case import MODEL_PARAMETERS, load_case, with_overrides
+from granconv.case import load_case
 from granconv.errors import InputError
 
 
@@ -25,33 +25,6 @@ def _positive_int(name):
             raise argparse.ArgumentTypeError(f"{name} = {v} is invalid; allowed: a positive integer")
         return v
     return conv
-
-
-def fitted_overrides(path: str, model: str) -> dict:
-    """Dotted case overrides from the best estimate of a fit result (only finite values)."""
-    import json
-    import math
-
-    p = Path(path)
-    try:
-        rec = json.loads(p.read_text())
-        best = rec["best"]
-        fit_model = rec.get("model", model)
-    except FileNotFoundError:
-        raise InputError(f"--fit {p}: file not found") from None
-    except (OSError, ValueError, KeyError, TypeError):
-        raise InputError(f"--fit {p}: not a granconv fit result (no 'best' parameters)") from None
-    if fit_model != model:
-        raise InputError(f"--fit {p}: a fit of model {fit_model}, not of model {model}")
-    keys = MODEL_PARAMETERS[model]
-    out = {}
-    for name, entry in best.items():
-        value = entry.get("value") if isinstance(entry, dict) else entry
-        if name in keys and isinstance(value, (int, float)) and math.isfinite(value):
-            out[keys[name]] = float(value)
-    if not out:
-        raise InputError(f"--fit {p}: no finite parameter of model {model} in 'best'")
-    return out
 
 
 def convergence_line(cv: dict) -> str:
@@ -82,38 +55,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="periodic-orbit accelerator (default: continuum.accelerator)")
     p.add_argument("--integrator", choices=["explicit", "imex"], help="time stepper (default: continuum.integrator)")
     p.add_argument("--fit", metavar="FIT.json",
-                   help="take the model's parameters from a `granconv fit` result (its best estimate)")
+                   help="take the model's parameters from a `granconv fit` result (its best estimate); "
+                        "an unusable fit (not converged, flagged) falls back to the case values with a warning")
+    p.add_argument("--grid", choices=["case", "auto"], default="case",
+                   help="case: continuum.nx, nz; auto: the coarsest grid the model's resolution criterion "
+                        "(one cell per Stokes layer sqrt(2 nu)) accepts at its parameters (--nx/--nz still win)")
     p.add_argument("--force", action="store_true", help="recompute even if the output is up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
-    from continuum.api import solution_hash, solve_case
+    from continuum.api import resolution_grid, solution_hash, solve_case
+    from continuum.fitted import case_at_fit
 
     case = load_case(args.case)
-    fitted = {}
+    fitted, record = {}, {"parameter_source": "case"}
     if args.fit:
-        fitted = fitted_overrides(args.fit, args.model)
-        try:
-            case = with_overrides(case, fitted)
-        except InputError as e:
-            raise InputError(f"--fit {args.fit}: the fitted parameters are unusable: {e}") from None
+        case, fitted, record = case_at_fit(case, args.fit, args.model)
     c = case["continuum"]
-    opts = {"nx": args.nx or c["nx"], "nz": args.nz or c["nz"], "cycles": args.cycles,
+    nx, nz = resolution_grid(case, args.model) if args.grid == "auto" else (c["nx"], c["nz"])
+    record["grid_source"] = "auto: one cell per Stokes layer at these parameters" if args.grid == "auto" else "case"
+    opts = {"nx": args.nx or nx, "nz": args.nz or nz, "cycles": args.cycles,
             "average_cycles": args.average_cycles, "integrator": args.integrator or c["integrator"],
             "converge": args.converge, "max_cycles": args.max_cycles, "accelerator": args.accelerator}
     out = Path(args.out) / f"solution_{args.model}.h5"
-    h = solution_hash(case, args.model, {**opts, "fitted": fitted})
+    h = solution_hash(case, args.model, {**opts, "fitted": fitted, **({"source": record} if args.fit else {})})
     if out.exists() and up_to_date(out, h) and not args.force:
         print(f"granconv solve: {out} is up to date (skipped)", file=sys.stderr)
         return 0
     sol = solve_case(case, args.model, progress=not args.quiet, **opts)
+    sol.provenance.update(record)
     if out.exists() and not up_to_date(out, h):  # only once the new solution exists
         set_aside(out)
     sol.write(out, h, case)
     s = sol.stats
     uni = "stayed horizontally uniform (a 1D column stands for it)" if sol.horizontally_uniform else \
         f"horizontal non-uniformity {s['nonuniformity_max']:.3g}"
+    at = ", ".join(f"{k.split('.')[1]} = {v:.4g}" for k, v in fitted.items())
+    print(f"granconv solve: model {args.model} at the {record['parameter_source']} parameters"
+          f"{' (' + at + ')' if at else ''} on {opts['nx']} x {opts['nz']} cells ({record['grid_source']})",
+          file=sys.stderr)
     cv = sol.convergence
     print(f"granconv solve: {convergence_line(cv)}", file=sys.stderr)
     print(f"granconv solve: wrote {out}: {s['steps']} steps in {s['wall_s']:.1f} s, "

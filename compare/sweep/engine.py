@@ -230,6 +230,21 @@ class Progress:
             b.close()
 
 
+def stage_depends(sweep: Sweep, stage: str) -> tuple:
+    """Upstream stages of `stage` in this sweep: a solve waits for its model's fit unless solve_at = "case"."""
+    if stage.startswith("solve_") and sweep.solve_at == "case":
+        return ()
+    return DEPENDS[stage]
+
+
+def _solve_at_fit(sweep: Sweep, stage: str) -> list[str]:
+    """Extra solve arguments: the fitted parameters (when the sweep fits this model) on the grid they need."""
+    fit = "fit_" + stage.removeprefix("solve_")
+    if sweep.solve_at == "case":
+        return []
+    return (["--fit", f"{fit}.json"] if fit in sweep.stages else []) + ["--grid", "auto"]
+
+
 def _stage_spec(sweep: Sweep, cdir: Path, name: str, stage: str, keep_dumps: bool) -> dict:
     spec = {"case": name, "stage": stage, "case_dir": str(cdir), "options": {}}
     if stage == "dem":
@@ -241,6 +256,11 @@ def _stage_spec(sweep: Sweep, cdir: Path, name: str, stage: str, keep_dumps: boo
         spec["extra_args"] = extra
         spec["options"] = {"np": sweep.dem_ranks}
         spec["threads"] = 1
+    if stage.startswith("solve_") and _solve_at_fit(sweep, stage):
+        spec["extra_args"] = _solve_at_fit(sweep, stage)
+        spec["options"] = {"solve_at": spec["extra_args"]}
+        if "--fit" in spec["extra_args"]:
+            spec["inputs"] = STAGES[stage][1] + [spec["extra_args"][1]]
     if sweep.options.get(stage):
         spec["extra_args"] = spec.get("extra_args", []) + sweep.options[stage]
         spec["options"] = {**spec["options"], "args": sweep.options[stage]}
@@ -318,7 +338,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
         for sc, cdir in zip(sweep.cases, dirs):
             cf = {}
             for stage in sweep.stages:
-                deps = [cf[d] for d in DEPENDS[stage] if d in cf]
+                deps = [cf[d] for d in stage_depends(sweep, stage) if d in cf]
                 spec = _stage_spec(sweep, cdir, sc.name, stage, keep_dumps)
                 res = {"MPI": sweep.dem_ranks} if stage == "dem" else None
                 f = client.submit(run_stage, spec, *deps, key=f"sweep_{stage}-{tokenize(sc.name, run_id)}",
@@ -326,7 +346,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
                                   priority=PRIORITY.get(stage.split("_")[0], 0))
                 cf[stage] = f
                 futs[f.key] = f
-                meta[f.key] = (sc.name, stage, [cf[d].key for d in DEPENDS[stage] if d in cf])
+                meta[f.key] = (sc.name, stage, [cf[d].key for d in stage_depends(sweep, stage) if d in cf])
         _follow(client, futs, meta, state, out, sweep)
         _report(client, sweep, out, state)
         state["state"] = "finished"

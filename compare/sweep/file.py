@@ -7,6 +7,9 @@ A sweep file is TOML and is read as data only (nothing in it is ever evaluated):
                                                 # ... or an inline [base] table holding a case
     stages = ["dem", "cg", "solve_A", ...]      # optional subset, default: all
     report = true                               # end with `granconv report` (default true)
+    solve_at = "fit"                            # solve the models at the fitted parameters on the grid
+                                                # they need (default; an unusable fit falls back to the
+                                                # case values with a warning), or "case": case values/grid
     [set]        "run.cycles" = 100             # overrides applied to every case
     [axes]       "run.seed" = [1, 2, 3]         # each axis a list (or {start, stop, num});
                                                 # the cases are the product of all axes ...
@@ -37,8 +40,9 @@ from granconv.case import NAME_RE, SCHEMA, case_config, read_toml, validate
 from granconv.errors import InputError
 
 # stage → (stages it needs, if selected); order is the order of the chain
-STAGE_ORDER = ("dem", "cg", "solve_A", "solve_B", "stability_A", "fit_A", "fit_B", "compare")
-TOP_KEYS = {"name", "description", "base", "stages", "report", "set", "axes", "zip", "engine", "options"}
+STAGE_ORDER = ("dem", "cg", "fit_A", "fit_B", "solve_A", "solve_B", "stability_A", "compare")
+TOP_KEYS = {"name", "description", "base", "stages", "report", "solve_at", "set", "axes", "zip", "engine", "options"}
+SOLVE_AT = ("fit", "case")  # models solved at the fitted parameters (default) or at the case values
 OPTION_RE = re.compile(r"^[A-Za-z0-9_.,:=+-]{1,64}$")  # one argv word: no spaces, quotes, '/' or shell syntax
 ENGINE_KEYS = {"dem_ranks": (1, 1024), "retries": (0, 10)}
 RANGE_KEYS = {"start", "stop", "num"}
@@ -67,6 +71,7 @@ class Sweep:
     slurm: dict = field(default_factory=dict)
     varied_keys: tuple = ()
     options: dict = field(default_factory=dict)   # stage → extra CLI arguments
+    solve_at: str = "fit"                          # "fit" or "case" (see SOLVE_AT)
 
 
 def _err(path, msg: str) -> InputError:
@@ -143,6 +148,13 @@ def _fmt(v) -> str:
         s = str(v)
     s = re.sub(r"[^A-Za-z0-9_.-]+", "", s.replace("+", ""))
     return s.replace("..", ".") or "x"
+
+
+def _case_description(sweep_name: str, sweep_desc: str, labels: list, varied: dict) -> str:
+    """E.g. 'tall case of sweep default (square and tall beds at Gamma = 3): box.width_mm = 20, ...'."""
+    what = f"{' '.join(labels)} case" if labels else "case"
+    about = f" ({sweep_desc})" if sweep_desc else ""
+    return f"{what} of sweep {sweep_name}{about}: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in varied.items())
 
 
 def _slug(prefix: str, parts: list, h8: str) -> str:
@@ -231,6 +243,9 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(report, bool):
         raise _err(path, f"report = {report!r} is invalid; allowed: true or false")
     stages = _stages(path, data)
+    solve_at = data.get("solve_at", "fit")
+    if solve_at not in SOLVE_AT:
+        raise _err(path, f"solve_at = {solve_at!r} is invalid; allowed: {', '.join(map(repr, SOLVE_AT))}")
     dem_ranks, retries, slurm = _engine(path, data)
     base, base_name = _base_raw(path, data)
     if not isinstance(base, dict):
@@ -286,7 +301,7 @@ def load_sweep(path: str | Path) -> Sweep:
 
     sweep = Sweep(path=path, name=name, description=desc, stages=stages, report=report,
                   dem_ranks=dem_ranks, retries=retries, slurm=slurm, options=_options(path, data, stages),
-                  varied_keys=tuple(k for a in axes for k in a[0]))
+                  varied_keys=tuple(k for a in axes for k in a[0]), solve_at=solve_at)
     names: dict[str, int] = {}
     for idx, combo in enumerate(itertools.product(*axes) if axes else [()]):
         varied = {k: v for point in combo for k, v in point.items()}
@@ -299,6 +314,9 @@ def load_sweep(path: str | Path) -> Sweep:
         raw = copy.deepcopy(base)
         raw["name"] = base_name
         label = ", ".join(f"{k}={v!r}" for k, v in varied.items()) or "base"
+        if varied:  # the base's description is of the base, not of this variation of it
+            raw["description"] = _case_description(name, desc, [labels[ai][axes[ai].index(p)]
+                                                               for ai, p in enumerate(combo) if ai in labels], varied)
         try:
             for k, v in {**sets, **varied}.items():
                 _set_key(raw, k, v)

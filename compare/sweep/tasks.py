@@ -61,8 +61,9 @@ STAGES = {
                 ["compare.json", "compare.csv"]),
 }
 # upstream stages whose outputs a stage reads (only those selected in the sweep count)
-DEPENDS = {"dem": (), "cg": ("dem",), "solve_A": (), "solve_B": (), "stability_A": (),
-           "fit_A": ("cg",), "fit_B": ("cg",), "compare": ("cg", "solve_A", "solve_B", "fit_A", "fit_B")}
+# (the solves read the fits: models are solved at the fitted parameters unless the sweep says solve_at = "case")
+DEPENDS = {"dem": (), "cg": ("dem",), "fit_A": ("cg",), "fit_B": ("cg",), "solve_A": ("fit_A",),
+           "solve_B": ("fit_B",), "stability_A": (), "compare": ("cg", "solve_A", "solve_B", "fit_A", "fit_B")}
 
 
 def cli_command() -> list[str]:

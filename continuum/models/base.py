@@ -66,6 +66,20 @@ class ModelBase:
         """Thickness δ = sqrt(2ν/ω) of the oscillating (Stokes) boundary layer, ω = 1."""
         return math.sqrt(2.0 * self.nu) if self.nu > 0 else math.inf
 
+    def resolution_cells(self, width: float, height: float) -> tuple[int, int]:
+        """The coarsest (nx, nz) that `validate_grid` accepts: one cell per Stokes layer (at least 3).
+
+        "No more model than the scene needs": a fitted R ≈ 0.2 (δ ≈ 3 g/ω²) needs ~50× fewer
+        cells than R = 10 (δ ≈ 0.45 g/ω²) in the same box.
+        """
+        d = self.stokes_layer()
+        if not math.isfinite(d):
+            return 3, 3
+        def cells(L):
+            n = max(3, math.ceil(L / d))
+            return n if L / n <= d else n + 1  # rounding of L / d
+        return cells(width), cells(height)
+
     def validate_grid(self, grid, periodic_x: bool = False, key_prefix: str = "continuum") -> None:
         """Grid criterion: the Stokes layer δ = sqrt(2ν/ω) must span at least one cell, max(dx, dz) ≤ δ.
 

@@ -58,6 +58,9 @@ def test_names_are_safe_readable_stable_and_follow_the_config(tmp_path):
 def test_zip_labels_name_the_points(tmp_path):
     s = load_sweep(sweep(tmp_path, '[[zip]]\nlabel = ["sq", "tall"]\n"box.width_mm" = [30.0, 20.0]\n"fill.layers" = [30, 40]\n'))
     assert [c.name.split("-")[1] for c in s.cases] == ["sq", "tall"]
+    # each case describes itself, not the base case it varies ("small square bed")
+    tall = s.cases[1].case["description"]
+    assert tall.startswith("tall case of sweep") and "box.width_mm = 20" in tall and "square" not in tall
 
 
 def test_inline_base_table(tmp_path):
@@ -118,3 +121,19 @@ def test_default_example_is_small_and_complete():
 def test_dry_run_lists_cases():
     p = run_cli("sweep", SWEEPS / "gamma_onset.toml", "--dry-run")
     assert p.returncode == 0 and "27 cases" in p.stdout, p.stderr
+
+
+def test_solves_wait_for_the_fits_and_run_at_the_fitted_parameters(tmp_path):
+    from compare.sweep.engine import _stage_spec, stage_depends
+
+    s = load_sweep(sweep(tmp_path, 'stages = ["dem", "cg", "solve_A", "fit_A", "solve_B", "compare"]\n'))
+    assert s.solve_at == "fit" and s.stages.index("fit_A") < s.stages.index("solve_A")
+    assert stage_depends(s, "solve_A") == ("fit_A",)
+    spec = _stage_spec(s, tmp_path, "c", "solve_A", False)
+    assert spec["extra_args"] == ["--fit", "fit_A.json", "--grid", "auto"] and "fit_A.json" in spec["inputs"]
+    spec_b = _stage_spec(s, tmp_path, "c", "solve_B", False)  # model B not fitted here: case values, own grid
+    assert spec_b["extra_args"] == ["--grid", "auto"] and "inputs" not in spec_b
+    c = load_sweep(sweep(tmp_path, 'solve_at = "case"\n', "c.toml"))
+    assert stage_depends(c, "solve_A") == () and "extra_args" not in _stage_spec(c, tmp_path, "c", "solve_A", False)
+    with pytest.raises(InputError, match="solve_at"):
+        load_sweep(sweep(tmp_path, 'solve_at = "fitted"\n', "d.toml"))

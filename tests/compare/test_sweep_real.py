@@ -127,9 +127,9 @@ def test_real_solver_killed_mid_run_resumes_to_the_same_numbers(tmp_path, frozen
         assert "input_hash" in h5py.File(sol, "r").attrs
     p = run_cli("sweep", sweep, "--out", out, "--workers", 1, timeout=400, env=frozen_code)
     assert p.returncode == 0, p.stdout + p.stderr
-    # reference: the stage run directly, no sweep, no kill
+    # reference: the stage run directly (as the sweep runs it: on the grid its parameters need), no kill
     ref = tmp_path / "ref"
-    r = run_cli("solve", "A", out / names[0] / "case.toml", "--out", ref, timeout=400,
+    r = run_cli("solve", "A", out / names[0] / "case.toml", "--out", ref, "--grid", "auto", timeout=400,
                 env={**frozen_code, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                                                         "NUMBA_NUM_THREADS")}})
     assert r.returncode == 0, r.stderr

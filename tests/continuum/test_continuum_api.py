@@ -1,4 +1,6 @@
 """continuum API and CLI: the solution file layout, skip-if-up-to-date, bad input."""
+import math
+
 import h5py
 import numpy as np
 import pytest
@@ -89,7 +91,8 @@ def test_box_overrides_give_paper_unit_box(case):
 
 
 def test_solve_takes_parameters_from_a_fit(tmp_path):
-    """`granconv solve --fit FIT.json` runs at the fitted values; an unphysical fit is refused in one line."""
+    """`granconv solve --fit FIT.json` runs at the fitted values; an unusable fit (unphysical values,
+    not converged, too little variance explained) falls back to the case values with a warning."""
     import json
 
     import h5py
@@ -101,14 +104,34 @@ def test_solve_takes_parameters_from_a_fit(tmp_path):
                          "[grains]\ndiameter_mm = 1.0\n[fill]\nn_grains = 10\n[drive]\ngamma = 1.2\nfrequency_hz = 5\n"
                          "[continuum]\nnx = 8\nnz = 8\ncycles = 1\naverage_cycles = 1\n")
     fit = tmp_path / "fit_A.json"
-    fit.write_text(json.dumps({"model": "A", "best": {"T": {"value": 7.5}, "R": {"value": 2.0}}}))
-    proc = run_cli("solve", "A", case_file, "--out", tmp_path, "--fit", fit, "--quiet")
-    assert proc.returncode == 0, proc.stderr
-    with h5py.File(tmp_path / "solution_A.h5") as f:
-        stored = json.loads(f.attrs["case_json"])
-    assert stored["continuum"]["T"] == 7.5 and stored["continuum"]["R"] == 2.0
-    fit.write_text(json.dumps({"model": "A", "best": {"T": {"value": -0.5}, "R": {"value": 2.0}}}))
-    bad = run_cli("solve", "A", case_file, "--out", tmp_path / "b", "--fit", fit, "--quiet")
-    assert_one_line_error(bad, "--fit", "continuum.T")
+
+    def solve(out, rec, *extra):
+        fit.write_text(json.dumps({"model": "A", **rec}))
+        proc = run_cli("solve", "A", case_file, "--out", out, "--fit", fit, "--quiet", *extra)
+        assert proc.returncode == 0, proc.stderr
+        with h5py.File(out / "solution_A.h5") as f:
+            return proc, json.loads(f.attrs["case_json"])["continuum"], dict(f.attrs)
+
+    good = {"T": {"value": 7.5, "stderr": 0.1}, "R": {"value": 2.0, "stderr": 0.2}}
+    proc, cont, attrs = solve(tmp_path, {"best": good})
+    assert (cont["T"], cont["R"]) == (7.5, 2.0) and attrs["parameter_source"] == "fit"
+    assert "warning" not in proc.stderr
+    # auto grid: one cell per Stokes layer sqrt(2/R) = 1 g/w^2 at R = 2, at least 3 cells
+    _, _, attrs = solve(tmp_path / "g", {"best": good}, "--grid", "auto")
+    params = json.loads(attrs["params_json"])
+    W, H = params["width"], params["height"]
+    assert (params["nx"], params["nz"]) == (max(3, math.ceil(W)), max(3, math.ceil(H)))
+    for rec, why in (({"best": {"T": {"value": -0.5}, "R": {"value": 2.0}}}, "continuum.T"),
+                     ({"best": good, "converged": False, "message": "outer minimisation did not converge"},
+                      "outer minimisation"),
+                     ({"best": good, "converged": True, "best_method": "equation",
+                       "methods": {"equation": {"misfit": 0.99, "converged": True,
+                                                "misfit_definition": "relative weighted residual of ..."}}},
+                      "variance")):
+        out = tmp_path / f"bad{len(why)}"
+        proc, cont, attrs = solve(out, rec)
+        assert (cont["T"], cont["R"]) == (10.0, 10.0), why  # the case values
+        assert "warning" in proc.stderr and why in proc.stderr and "case values" in proc.stderr
+        assert attrs["parameter_source"] == "case (fit unusable)" and why in attrs["fit_problems"]
     fit.write_text("{}")
     assert_one_line_error(run_cli("solve", "A", case_file, "--out", tmp_path / "b", "--fit", fit), "--fit", "best")
