@@ -50,60 +50,38 @@ def _mark_rolls(ax, rolls, size=9):
                     fontsize=size * 0.8, color="white", zorder=8, fontweight="bold")
 
 
-def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_height: float | None = None,
-                    subtitles: dict | None = None):
-    """Per case: columns DEM | model A | model B; top row density + mean-flow streamlines + roll centres,
-    bottom row the stream function ψ (same colour scales across the columns)."""
-    plt.rcParams.update(STYLE)
-    names = list(sources)
-    g0 = sources[names[0]].grid
-    aspect = g0.height / g0.width
-    colw = 3.6
-    fig, axes = plt.subplots(2, len(names), figsize=(colw * len(names) + 0.9, 2 * colw * aspect * 0.95 + 1.1),
-                             squeeze=False, constrained_layout=True)
-    rhos = [sources[n].groups["cycle_mean"]["rho"] for n in names]
-    vmax_rho = float(np.nanmax([np.nanmax(r) for r in rhos]))
-    psis = [np.asarray(rolls[n]["_psi"]) for n in names]
-    pmax = float(np.nanmax([np.nanmax(np.abs(p)) for p in psis])) or 1.0
-    im_rho = im_psi = None
-    for k, n in enumerate(names):
-        fs = sources[n]
-        g = fs.grid
-        ext = (0, g.width, 0, g.height)
-        rho, vx, vz = _mean_v(fs, floor)
-        ax = axes[0, k]
-        im_rho = ax.imshow(rho, origin="lower", extent=ext, cmap="cividis", vmin=0, vmax=vmax_rho,
-                           interpolation="bilinear", aspect="equal")
-        sp = np.hypot(np.nan_to_num(vx), np.nan_to_num(vz))
-        if np.nanmax(sp) > 0:
-            lw = 0.4 + 1.4 * sp / np.nanmax(sp)
-            ax.streamplot(g.x, g.z, np.nan_to_num(vx), np.nan_to_num(vz), color="white", linewidth=lw,
-                          density=0.8, arrowsize=0.7, maxlength=2.5, broken_streamlines=True)
-        if bed_height is not None and bed_height < g.height:
-            ax.axhline(bed_height, color="white", ls=":", lw=0.8, alpha=0.8)
-        _mark_rolls(ax, rolls[n]["rolls"])
-        ax.set_xlim(0, g.width)
-        ax.set_ylim(0, g.height)
-        ax.set_title(SOURCE_LABEL.get(n, n) + (f"\n{subtitles[n]}" if subtitles and n in subtitles else ""))
-        ax.set_xlabel("x  [g/ω²]")
-        if k == 0:
-            ax.set_ylabel("z  [g/ω²]")
-        ax2 = axes[1, k]
-        im_psi = ax2.imshow(psis[k], origin="lower", extent=ext, cmap="RdBu_r", vmin=-pmax, vmax=pmax,
-                            interpolation="bilinear", aspect="equal")
-        if np.nanmax(np.abs(psis[k])) > 0:
-            ax2.contour(g.x, g.z, psis[k], levels=pmax * (np.arange(-7, 7) + 0.5) / 7, colors="k", linewidths=0.45,
-                        alpha=0.6)
-        _mark_rolls(ax2, rolls[n]["rolls"], size=7)
-        ax2.set_xlim(0, g.width)
-        ax2.set_ylim(0, g.height)
-        ax2.set_xlabel("x  [g/ω²]")
-        if k == 0:
-            ax2.set_ylabel("z  [g/ω²]")
-    cb = fig.colorbar(im_rho, ax=axes[0, :].tolist(), shrink=0.9, pad=0.01)
-    cb.set_label("cycle-mean solid fraction ρ")
-    cb2 = fig.colorbar(im_psi, ax=axes[1, :].tolist(), shrink=0.9, pad=0.01)
-    cb2.set_label("stream function ψ of ⟨j⟩")
+def _panel(ax, g, img, cmap, vmin, vmax):
+    return ax.imshow(img, origin="lower", extent=(0, g.width, 0, g.height), cmap=cmap, vmin=vmin, vmax=vmax,
+                     interpolation="bilinear", aspect="equal")
+
+
+def _density_panel(ax, fs, rolls, floor, bed_height):
+    """Cycle-mean density on its own scale (0 … this source's max) with mean-flow streamlines."""
+    g = fs.grid
+    rho, vx, vz = _mean_v(fs, floor)
+    im = _panel(ax, g, rho, "cividis", 0.0, float(np.nanmax(rho)) or 1.0)
+    sp = np.hypot(np.nan_to_num(vx), np.nan_to_num(vz))
+    if np.nanmax(sp) > 0:
+        ax.streamplot(g.x, g.z, np.nan_to_num(vx), np.nan_to_num(vz), color="white",
+                      linewidth=0.4 + 1.4 * sp / np.nanmax(sp), density=0.8, arrowsize=0.7, maxlength=2.5,
+                      broken_streamlines=True)
+    if bed_height is not None and bed_height < g.height:
+        ax.axhline(bed_height, color="white", ls=":", lw=0.8, alpha=0.8)
+    _mark_rolls(ax, rolls)
+    return im
+
+
+def _psi_panel(ax, g, psi, rolls):
+    """Stream function ψ on its own symmetric scale, with contours at ±(k + ½)/7 of its max."""
+    pmax = float(np.nanmax(np.abs(psi))) or 1.0
+    im = _panel(ax, g, psi, "RdBu_r", -pmax, pmax)
+    if np.nanmax(np.abs(psi)) > 0:
+        ax.contour(g.x, g.z, psi, levels=pmax * (np.arange(-7, 7) + 0.5) / 7, colors="k", linewidths=0.45, alpha=0.6)
+    _mark_rolls(ax, rolls, size=7)
+    return im
+
+
+def _legend(fig):
     handles = [Line2D([], [], marker="o", ls="", mfc=SENSE_COLOR["ccw"], mec="white", ms=8,
                       label="roll centre, counter-clockwise"),
                Line2D([], [], marker="o", ls="", mfc=SENSE_COLOR["cw"], mec="white", ms=8, label="roll centre, clockwise"),
@@ -111,6 +89,36 @@ def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_he
                       label="roll above the bed (not compared)"),
                Line2D([], [], color="grey", lw=1.2, label="mean-flow streamlines (width ∝ speed)")]
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, bbox_to_anchor=(0.5, -0.04))
+
+
+def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_height: float | None = None,
+                    subtitles: dict | None = None):
+    """Per case: columns DEM | model A | model B; top row density + mean-flow streamlines + roll centres,
+    bottom row the stream function ψ. Each panel has its own colour scale and bar: a model whose
+    density overshoots (ρ > 1) must not flatten the DEM's 0–0.5 panel, nor strong model rolls its ψ."""
+    plt.rcParams.update(STYLE)
+    names = list(sources)
+    g0 = sources[names[0]].grid
+    colw = 3.9
+    fig, axes = plt.subplots(2, len(names), figsize=(colw * len(names) + 0.4, 2 * colw * g0.height / g0.width * 0.86 + 1.3),
+                             squeeze=False, constrained_layout=True)
+    for k, n in enumerate(names):
+        fs = sources[n]
+        ax, ax2 = axes[0, k], axes[1, k]
+        im = _density_panel(ax, fs, rolls[n]["rolls"], floor, bed_height)
+        fig.colorbar(im, ax=ax, shrink=0.85, pad=0.02, aspect=30).set_label("cycle-mean solid fraction ρ")
+        im2 = _psi_panel(ax2, fs.grid, np.asarray(rolls[n]["_psi"]), rolls[n]["rolls"])
+        cb = fig.colorbar(im2, ax=ax2, shrink=0.85, pad=0.02, aspect=30)
+        cb.set_label("stream function ψ of ⟨j⟩  [g²/ω³]")
+        cb.formatter.set_powerlimits((-2, 3))
+        for a in (ax, ax2):
+            a.set_xlim(0, fs.grid.width)
+            a.set_ylim(0, fs.grid.height)
+            a.set_xlabel("x  [g/ω²]")
+            if k == 0:
+                a.set_ylabel("z  [g/ω²]")
+        ax.set_title(SOURCE_LABEL.get(n, n) + (f"\n{subtitles[n]}" if subtitles and n in subtitles else ""))
+    _legend(fig)
     fig.suptitle(title, fontsize=11.5, fontweight="bold")
     return fig
 
