@@ -20,6 +20,7 @@ STAGES = [
     ("case", "granconv.case_cli", "validate a case file and print its geometry mapping and units"),
     ("dem", "dem_cases.cli", "run a LIGGGHTS vibrated bed from a case file; particles → H5MD particles.h5"),
     ("cg", "coarse_grain.cli", "coarse-grain particles.h5 → fields.h5 (rho, v, T_g, stress; mean, phase, drift)"),
+    ("seeds", "coarse_grain.seeds", "combine the fields.h5 of several DEM seeds of one case (seed-to-seed errors)"),
     ("solve", "continuum.cli", "solve continuum model A or B for a case → solution.h5"),
     ("stability", "continuum.floquet.cli", "Floquet stability of model A's bouncing state: sigma_eff(q), Gamma_c, q_m"),
     ("fit", "compare.fit.cli", "fit T, R (model A) or tau (model B) to coarse-grained fields"),

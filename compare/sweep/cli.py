@@ -43,7 +43,7 @@ def run(args) -> int:
         for sc in sweep.cases:
             varied = ", ".join(f"{k}={v}" for k, v in sc.varied.items())
             print(f"{sc.name}  {varied}  grains {sc.case['derived']['n_grains']}")
-        print(f"{len(sweep.cases)} cases, stages: {', '.join(sweep.stages)}")
+        print(f"{len(sweep.cases)} cases, stages: {', '.join(sweep.task_stages())}")
         return 0
     if not args.out:
         raise InputError("sweep: --out DIR is required")

@@ -29,14 +29,14 @@ from granconv.artifacts import atomic_path, set_aside
 from granconv.case import case_config
 from granconv.errors import InputError
 
-from compare.sweep.file import Sweep, case_toml
+from compare.sweep.file import SEED_STAGE, Sweep, case_toml
 from compare.sweep.status import n_failed, table, write_state
 from compare.sweep.tasks import DEPENDS, OK, STAGES, StageCrash, kill_stale, run_stage
 
 DUMP_BYTES_PER_GRAIN_FRAME = 120   # `dump custom` text line: id type x y z vx vy vz radius
 H5_BYTES_PER_GRAIN_FRAME = 56      # particles.h5: position + velocity float64, id
 # the long chain first: DEM → CG → fits feed compare; the solves and stability stand alone
-PRIORITY = {"dem": 50, "cg": 40, "fit": 30, "solve": 20, "stability": 15, "compare": 10}
+PRIORITY = {"dem": 50, "cg": 40, "seeds": 35, "fit": 30, "solve": 20, "stability": 15, "compare": 10}
 ADDRESS_RE = re.compile(r"^(tcp|tls|ucx|inproc)://[A-Za-z0-9_.\-\[\]:]+$|^[A-Za-z0-9_.\-]+:\d+$")
 
 
@@ -76,6 +76,15 @@ def _write_text(path: Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def _write_case(p: Path, text: str) -> None:
+    """Write a case.toml unless it already says exactly this (a different old one is set aside)."""
+    if p.is_file():
+        if p.read_text() == text:
+            return
+        set_aside(p)
+    _write_text(p, text)
+
+
 def prepare(sweep: Sweep, out: Path) -> list[Path]:
     """Write OUT/sweep.toml and CASE_DIR/case.toml for every case (atomic; a different old file is set aside)."""
     dirs = []
@@ -88,14 +97,11 @@ def prepare(sweep: Sweep, out: Path) -> list[Path]:
         for sc in sweep.cases:
             cdir = out / sc.name
             cdir.mkdir(exist_ok=True)
-            text = case_toml(case_config(sc.case))
-            p = cdir / "case.toml"
-            if p.is_file():
-                if p.read_text() == text:
-                    dirs.append(cdir)
-                    continue
-                set_aside(p)
-            _write_text(p, text)
+            _write_case(cdir / "case.toml", case_toml(case_config(sc.case)))
+            for k in sweep.seeds if len(sweep.seeds) >= 2 else ():
+                (cdir / f"seed_{k}").mkdir(exist_ok=True)
+                cfg = case_config(sc.case)
+                _write_case(cdir / f"seed_{k}" / "case.toml", case_toml({**cfg, "run": {**cfg["run"], "seed": k}}))
             dirs.append(cdir)
     except OSError as e:
         raise _io_error(out, e) from None
@@ -115,13 +121,15 @@ def estimate_dem_bytes(sweep: Sweep, out: Path, keep_dumps: bool, workers: int) 
     if "dem" not in sweep.stages:
         return 0
     h5, dumps = 0, []
+    runs = [f"seed_{k}/particles.h5" for k in sweep.seeds] if len(sweep.seeds) >= 2 else ["particles.h5"]
     for sc in sweep.cases:
-        if (out / sc.name / "particles.h5").is_file():
-            continue
-        frames = sc.case["run"]["cycles"] * sc.case["run"]["phases_per_cycle"]
-        n = sc.case["derived"]["n_grains"]
-        h5 += n * frames * H5_BYTES_PER_GRAIN_FRAME
-        dumps.append(n * frames * DUMP_BYTES_PER_GRAIN_FRAME)
+        for run in runs:
+            if (out / sc.name / run).is_file():
+                continue
+            frames = sc.case["run"]["cycles"] * sc.case["run"]["phases_per_cycle"]
+            n = sc.case["derived"]["n_grains"]
+            h5 += n * frames * H5_BYTES_PER_GRAIN_FRAME
+            dumps.append(n * frames * DUMP_BYTES_PER_GRAIN_FRAME)
     dumps.sort(reverse=True)
     return h5 + (sum(dumps) if keep_dumps else sum(dumps[:max(1, workers)]))
 
@@ -150,7 +158,7 @@ def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path):
     # a dependent on its (busy) upstream's worker instead of handing it to an idle one
     dask.config.set({"distributed.scheduler.unknown-task-duration": "5 minutes",
                      "distributed.scheduler.default-task-durations":
-                         {f"sweep_{s}": "5 minutes" for s in DEPENDS}})
+                         {f"sweep_{s}": "5 minutes" for s in (*DEPENDS, "seeds")}})
 
     ranks = sweep.dem_ranks
     if scheduler == "local":
@@ -230,11 +238,39 @@ class Progress:
             b.close()
 
 
+def base_stage(stage: str) -> str:
+    """dem_seed2 → dem, cg_seed2 → cg; any other stage is its own base."""
+    m = SEED_STAGE.match(stage)
+    return m.group(1) if m else stage
+
+
 def stage_depends(sweep: Sweep, stage: str) -> tuple:
-    """Upstream stages of `stage` in this sweep: a solve waits for its model's fit unless solve_at = "case"."""
+    """Upstream stages of `stage` in this sweep: a solve waits for its model's fit unless solve_at = "case";
+    with seeds, cg_seedK waits for dem_seedK, `seeds` for every cg_seedK, and what read fields.h5 for `seeds`."""
+    m = SEED_STAGE.match(stage)
+    if m:
+        return (f"dem_seed{m.group(2)}",) if m.group(1) == "cg" else ()
+    if stage == "seeds":
+        return tuple(f"cg_seed{k}" for k in sweep.seeds)
     if stage.startswith("solve_") and sweep.solve_at == "case":
         return ()
-    return DEPENDS[stage]
+    deps = DEPENDS[stage]
+    return tuple("seeds" if d == "cg" else d for d in deps) if len(sweep.seeds) >= 2 else deps
+
+
+def _seed_argv(stage: str, seeds: tuple) -> dict:
+    """argv, inputs and outputs of dem_seedK, cg_seedK (in CASE_DIR/seed_K/) and of `seeds`."""
+    if stage == "seeds":
+        ins = [f"seed_{k}/fields.h5" for k in seeds]
+        return {"argv": ["seeds", *ins, "--case", "case.toml", "--out", "fields.h5"],
+                "inputs": ins + ["case.toml"], "outputs": ["fields.h5"]}
+    base, k = SEED_STAGE.match(stage).groups()
+    d = f"seed_{k}"
+    if base == "dem":
+        return {"argv": ["dem", f"{d}/case.toml", "--out", f"{{dir}}/{d}"], "inputs": [f"{d}/case.toml"],
+                "outputs": [f"{d}/particles.h5"]}
+    return {"argv": ["cg", f"{d}/particles.h5", "--out", f"{d}/fields.h5"], "inputs": [f"{d}/particles.h5"],
+            "outputs": [f"{d}/fields.h5"]}
 
 
 def _solve_at_fit(sweep: Sweep, stage: str) -> list[str]:
@@ -245,8 +281,11 @@ def _solve_at_fit(sweep: Sweep, stage: str) -> list[str]:
     return (["--fit", f"{fit}.json"] if fit in sweep.stages else []) + ["--grid", "auto"]
 
 
-def _stage_spec(sweep: Sweep, cdir: Path, name: str, stage: str, keep_dumps: bool) -> dict:
-    spec = {"case": name, "stage": stage, "case_dir": str(cdir), "options": {}}
+def _stage_spec(sweep: Sweep, cdir: Path, name: str, task: str, keep_dumps: bool) -> dict:
+    spec = {"case": name, "stage": task, "case_dir": str(cdir), "options": {}}
+    if task == "seeds" or SEED_STAGE.match(task):
+        spec.update(_seed_argv(task, sweep.seeds))
+    stage = base_stage(task)
     if stage == "dem":
         extra = []
         if sweep.dem_ranks > 1:
@@ -310,8 +349,8 @@ def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | 
 def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
     state = {"sweep": sweep.name, "sweep_file": str(sweep.path), "out": str(out), "pid": os.getpid(),
              "host": socket.gethostname(), "started": time.time(), "state": "starting",
-             "stages": list(sweep.stages), "estimated_dem_bytes": need,
-             "cases": {sc.name: {s: {"status": "pending"} for s in sweep.stages} for sc in sweep.cases},
+             "stages": list(sweep.task_stages()), "estimated_dem_bytes": need,
+             "cases": {sc.name: {s: {"status": "pending"} for s in sweep.task_stages()} for sc in sweep.cases},
              "varied": {sc.name: sc.varied for sc in sweep.cases}}
     try:
         write_state(out, state)
@@ -330,17 +369,17 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
     run_id = f"{os.getpid()}-{int(time.time())}"
     futs, meta = {}, {}
     try:
-        print(f"granconv sweep {sweep.name}: {len(sweep.cases)} cases x {len(sweep.stages)} stages on {desc}; "
+        print(f"granconv sweep {sweep.name}: {len(sweep.cases)} cases x {len(sweep.task_stages())} stages on {desc}; "
               f"output {out}", file=sys.stderr, flush=True)
         state["state"] = "running"
         state["engine"] = desc
         write_state(out, state)
         for sc, cdir in zip(sweep.cases, dirs):
             cf = {}
-            for stage in sweep.stages:
+            for stage in sweep.task_stages():
                 deps = [cf[d] for d in stage_depends(sweep, stage) if d in cf]
                 spec = _stage_spec(sweep, cdir, sc.name, stage, keep_dumps)
-                res = {"MPI": sweep.dem_ranks} if stage == "dem" else None
+                res = {"MPI": sweep.dem_ranks} if base_stage(stage) == "dem" else None
                 f = client.submit(run_stage, spec, *deps, key=f"sweep_{stage}-{tokenize(sc.name, run_id)}",
                                   resources=res, retries=sweep.retries, pure=False,
                                   priority=PRIORITY.get(stage.split("_")[0], 0))
@@ -374,7 +413,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
 def _follow(client, futs, meta, state, out, sweep) -> None:
     from dask.distributed import as_completed
 
-    prog = Progress(sweep.stages, len(sweep.cases), len(futs))
+    prog = Progress(sweep.task_stages(), len(sweep.cases), len(futs))
     try:
         for fut in as_completed(list(futs.values())):
             case, stage, _ = meta[fut.key]
@@ -402,7 +441,7 @@ def _report(client, sweep, out, state) -> None:
     if "compare" not in sweep.stages:
         state["report"] = {"status": "skipped", "reason": "the report needs the compare stage, not in this sweep"}
         return
-    complete = [c for c, cs in state["cases"].items() if all(cs[s]["status"] in OK for s in sweep.stages)]
+    complete = [c for c, cs in state["cases"].items() if all(cs[s]["status"] in OK for s in sweep.task_stages())]
     if not complete:
         state["report"] = {"status": "skipped", "reason": "no case completed all its stages"}
         return

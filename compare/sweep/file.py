@@ -7,6 +7,7 @@ A sweep file is TOML and is read as data only (nothing in it is ever evaluated):
                                                 # ... or an inline [base] table holding a case
     stages = ["dem", "cg", "solve_A", ...]      # optional subset, default: all
     report = true                               # end with `granconv report` (default true)
+    seeds = [1, 2]                              # DEM + CG once per seed, fields combined (seed-to-seed errors)
     solve_at = "fit"                            # solve the models at the fitted parameters on the grid
                                                 # they need (default; an unusable fit falls back to the
                                                 # case values with a warning), or "case": case values/grid
@@ -41,7 +42,10 @@ from granconv.errors import InputError
 
 # stage → (stages it needs, if selected); order is the order of the chain
 STAGE_ORDER = ("dem", "cg", "fit_A", "fit_B", "solve_A", "solve_B", "stability_A", "compare")
-TOP_KEYS = {"name", "description", "base", "stages", "report", "solve_at", "set", "axes", "zip", "engine", "options"}
+TOP_KEYS = {"name", "description", "base", "stages", "report", "solve_at", "seeds", "set", "axes", "zip", "engine",
+            "options"}
+MAX_SEEDS = 16
+SEED_STAGE = re.compile(r"^(dem|cg)_seed(\d+)$")
 SOLVE_AT = ("fit", "case")  # models solved at the fitted parameters (default) or at the case values
 OPTION_RE = re.compile(r"^[A-Za-z0-9_.,:=+-]{1,64}$")  # one argv word: no spaces, quotes, '/' or shell syntax
 ENGINE_KEYS = {"dem_ranks": (1, 1024), "retries": (0, 10)}
@@ -72,6 +76,22 @@ class Sweep:
     varied_keys: tuple = ()
     options: dict = field(default_factory=dict)   # stage → extra CLI arguments
     solve_at: str = "fit"                          # "fit" or "case" (see SOLVE_AT)
+    seeds: tuple = ()                              # >= 2 seeds: dem and cg per seed, then `seeds` combines
+
+    def task_stages(self) -> tuple:
+        """The stages as run: with seeds, dem and cg once per seed (dem_seed1, cg_seed1, ...), then
+        `seeds` combining the fields into the case's fields.h5; the other stages as selected."""
+        if len(self.seeds) < 2:
+            return self.stages
+        out = []
+        for st in self.stages:
+            if st in ("dem", "cg"):
+                out += [f"{st}_seed{k}" for k in self.seeds]
+                if st == "cg":
+                    out.append("seeds")
+            else:
+                out.append(st)
+        return tuple(out)
 
 
 def _err(path, msg: str) -> InputError:
@@ -210,6 +230,17 @@ def _stages(path, data: dict) -> tuple:
     return tuple(s for s in STAGE_ORDER if s in st)
 
 
+def _seeds(path, data: dict) -> tuple:
+    v = data.get("seeds", [])
+    if not isinstance(v, list) or len(v) > MAX_SEEDS or len(set(map(str, v))) != len(v) or not all(
+            isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 2**31 for x in v):
+        raise _err(path, f"seeds = {v!r} is invalid; allowed: a list of at most {MAX_SEEDS} distinct integers "
+                         "in [0, 2^31)")
+    if len(v) >= 2 and "cg" not in _stages(path, data):
+        raise _err(path, "seeds needs the cg stage (the fields of the seeds are combined)")
+    return tuple(v)
+
+
 def _options(path, data: dict, stages: tuple) -> dict:
     """[options] stage = ["--flag", "value", ...]: extra arguments for a stage's CLI (argv words, never a shell)."""
     opts = data.get("options", {})
@@ -243,6 +274,7 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(report, bool):
         raise _err(path, f"report = {report!r} is invalid; allowed: true or false")
     stages = _stages(path, data)
+    seeds = _seeds(path, data)
     solve_at = data.get("solve_at", "fit")
     if solve_at not in SOLVE_AT:
         raise _err(path, f"solve_at = {solve_at!r} is invalid; allowed: {', '.join(map(repr, SOLVE_AT))}")
@@ -301,7 +333,11 @@ def load_sweep(path: str | Path) -> Sweep:
 
     sweep = Sweep(path=path, name=name, description=desc, stages=stages, report=report,
                   dem_ranks=dem_ranks, retries=retries, slurm=slurm, options=_options(path, data, stages),
-                  varied_keys=tuple(k for a in axes for k in a[0]), solve_at=solve_at)
+                  varied_keys=tuple(k for a in axes for k in a[0]), solve_at=solve_at, seeds=seeds)
+    if seeds and "run.seed" in seen:
+        raise _err(path, f"run.seed is given in [{seen['run.seed']}] and as seeds = {list(seeds)}; allowed: one of them")
+    if seeds:
+        sets = {**sets, "run.seed": seeds[0]}
     names: dict[str, int] = {}
     for idx, combo in enumerate(itertools.product(*axes) if axes else [()]):
         varied = {k: v for point in combo for k, v in point.items()}

@@ -83,6 +83,10 @@ def main(a):
         rng = np.random.default_rng([case["run"]["seed"], ord(model)])
         time.sleep(SLEEP / 2)
         h5_out(out / f"solution_{model}.h5", h, case, "solve", rng.normal(size=2000) * case["continuum"]["T"])
+    elif stage == "seeds":
+        ins = a[1:a.index("--case")]; case = load_case(a[a.index("--case") + 1]); out = Path(a[a.index("--out") + 1])
+        reads = [read(p, "fields") for p in ins]
+        h5_out(out, config_hash("seeds", [h for h, _ in reads]), case, "cg", np.mean([v for _, v in reads], axis=0))
     elif stage == "fit":
         model = a[1]; hin, v = read(a[2], "fields"); case = load_case(a[a.index("--case") + 1])
         out = Path(a[a.index("--out") + 1])
@@ -274,7 +278,8 @@ def test_unavailable_stage_is_skipped_not_failed(tmp_path, standin):
     st = states(tmp_path / "out")
     assert {st[k] for k in st if k[1] in ("fit_A", "fit_B")} == {"unavailable"}
     assert {st[k] for k in st if k[1] == "compare"} == {"blocked"}
-    assert {st[k] for k in st if k[1] in ("dem", "cg", "solve_A")} == {"done"}
+    assert {st[k] for k in st if k[1] in ("dem", "cg")} == {"done"}
+    assert {st[k] for k in st if k[1] in ("solve_A", "solve_B")} == {"blocked"}  # they are solved at the fits
     assert "not available in this build: fit_A, fit_B" in p.stdout
 
 
@@ -394,3 +399,20 @@ def test_disk_warning_and_keep_dumps_pass_through(tmp_path, standin):
     assert warn and "GB" in warn[0] and "with raw dumps kept" in warn[0] and "free" in warn[0]
     log = next((tmp_path / "out").glob("*/logs/dem.log")).read_text()
     assert "--keep-dumps" in log and "--quiet" in log   # [options] reach the stage's CLI too
+
+
+def test_seeds_run_dem_and_cg_per_seed_then_combine_the_fields(tmp_path, standin):
+    sweep = write_sweep(tmp_path / "in")
+    sweep.write_text("seeds = [3, 5]\n" + sweep.read_text().replace('[axes]\n"run.seed" = [1, 2, 3]\n', ""))
+    out = tmp_path / "out"
+    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    assert p.returncode == 0, p.stdout + p.stderr
+    st = states(out)
+    assert {s for _, s in st} == {"dem_seed3", "dem_seed5", "cg_seed3", "cg_seed5", "seeds", "fit_A", "fit_B",
+                                  "solve_A", "solve_B", "compare"} and set(st.values()) == {"done"}, st
+    (case,) = [d for d in out.iterdir() if (d / "case.toml").is_file()]
+    seeds = [json.loads(h5py.File(case / f"seed_{k}" / "particles.h5").attrs["case_json"])["run"]["seed"] for k in (3, 5)]
+    assert seeds == [3, 5]  # each seed's DEM ran its own seed
+    with h5py.File(case / "fields.h5") as f, h5py.File(case / "seed_3" / "fields.h5") as a, \
+            h5py.File(case / "seed_5" / "fields.h5") as b:
+        assert np.array_equal(f["value"][()], (a["value"][()] + b["value"][()]) / 2)  # what fit and compare read

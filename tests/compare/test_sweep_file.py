@@ -37,8 +37,9 @@ def test_range_nested_keys_and_set(tmp_path):
     b = load_sweep(sweep(tmp_path, '[set.run]\ncycles = 30\n[axes.drive]\ngamma = [1.0, 1.25, 1.5, 1.75, 2.0]\n', "b.toml"))
     assert [c.case["drive"]["gamma"] for c in a.cases] == [1.0, 1.25, 1.5, 1.75, 2.0]
     assert all(c.case["run"]["cycles"] == 30 for c in a.cases)
-    # the same configs under both spellings (names differ only by the sweep name prefix)
-    assert [case_config(c.case) | {"name": ""} for c in a.cases] == [case_config(c.case) | {"name": ""} for c in b.cases]
+    # the same configs under both spellings (names and descriptions differ only by the sweep name)
+    blank = {"name": "", "description": ""}  # both name the sweep they come from
+    assert [case_config(c.case) | blank for c in a.cases] == [case_config(c.case) | blank for c in b.cases]
 
 
 def test_names_are_safe_readable_stable_and_follow_the_config(tmp_path):
@@ -137,3 +138,21 @@ def test_solves_wait_for_the_fits_and_run_at_the_fitted_parameters(tmp_path):
     assert stage_depends(c, "solve_A") == () and "extra_args" not in _stage_spec(c, tmp_path, "c", "solve_A", False)
     with pytest.raises(InputError, match="solve_at"):
         load_sweep(sweep(tmp_path, 'solve_at = "fitted"\n', "d.toml"))
+
+
+def test_seeds_run_dem_and_cg_per_seed(tmp_path):
+    from compare.sweep.engine import _stage_spec, stage_depends
+
+    s = load_sweep(sweep(tmp_path, 'seeds = [4, 7]\nstages = ["dem", "cg", "fit_A", "solve_A", "compare"]\n'))
+    assert s.task_stages() == ("dem_seed4", "dem_seed7", "cg_seed4", "cg_seed7", "seeds", "fit_A", "solve_A", "compare")
+    assert all(c.case["run"]["seed"] == 4 for c in s.cases)
+    assert stage_depends(s, "cg_seed7") == ("dem_seed7",) and stage_depends(s, "seeds") == ("cg_seed4", "cg_seed7")
+    assert stage_depends(s, "fit_A") == ("seeds",) and "seeds" in stage_depends(s, "compare")
+    dem = _stage_spec(s, tmp_path, "c", "dem_seed7", False)
+    assert dem["argv"][:2] == ["dem", "seed_7/case.toml"] and dem["outputs"] == ["seed_7/particles.h5"]
+    comb = _stage_spec(s, tmp_path, "c", "seeds", False)
+    assert comb["argv"][:3] == ["seeds", "seed_4/fields.h5", "seed_7/fields.h5"] and comb["outputs"] == ["fields.h5"]
+    for bad, why in (('seeds = [1, 1]\n', "distinct"), ('seeds = [1, 2]\n[axes]\n"run.seed" = [3, 4]\n', "run.seed"),
+                     ('seeds = [1, 2]\nstages = ["dem"]\n', "cg stage")):
+        with pytest.raises(InputError, match=why):
+            load_sweep(sweep(tmp_path, bad, "bad.toml"))

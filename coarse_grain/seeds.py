@@ -1,0 +1,152 @@
+"""`granconv seeds FIELDS.h5... --case CASE.toml --out fields.h5`: one field file from several DEM seeds.
+
+The same case run with different seeds (every setting equal but run.seed) gives independent
+fields. Combined, per cell: the mean weighted by the cycles each seed averaged; the standard
+error is the larger of the seed-to-seed one, std over seeds / √S, and the pooled within-seed
+(cycle-to-cycle) one, √Σ(nₛ eₛ)² / Σnₛ. With two or three seeds the seed-to-seed estimate has one
+or two degrees of freedom, so it alone would often be far too small; the pooled error is the floor.
+Both are stored (`X_stderr_seeds`, `X_stderr_cycles`). Velocities are ratios of the combined
+means (⟨j⟩/⟨ρ⟩), ψ and the vorticity are recomputed from the combined fields. The output is in the
+layout of fields.h5 (granconv.fields) with attributes `seeds` and `n_seeds`, belongs to CASE.toml
+(the case of the first seed's run), is skipped when up to date and written atomically.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from granconv.artifacts import atomic_h5, config_hash, open_artifact, set_aside, up_to_date
+from granconv.case import case_config, load_case
+from granconv.errors import InputError
+from granconv.fields import GROUPS, Grid, stream_function, velocity, vorticity, write_grid, write_var
+
+VERSION = 1
+OWN_ATTRS = {"input_hash", "code_version", "stage", "case_json", "case_hash"}
+RATIOS = {"vx": "jx", "vz": "jz"}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("fields", nargs="+", help="fields.h5 of the same case, one per DEM seed")
+    p.add_argument("--case", required=True, help="the case the combined fields belong to")
+    p.add_argument("--out", required=True, help="output fields.h5")
+    p.add_argument("--force", action="store_true", help="recombine even if the output is up to date")
+
+
+def _check_same_experiment(case: dict, sources: list[h5py.File], paths) -> list[int]:
+    """Seeds of the sources; InputError unless they are this case but for run.seed (and the name)."""
+    want = case_config(case)
+    seeds = []
+    for f, p in zip(sources, paths):
+        got = json.loads(f.attrs["case_json"])
+        seeds.append(int(got["run"]["seed"]))
+        for sec in want:
+            if sec in ("name", "description"):
+                continue
+            a, b = dict(want[sec]) if isinstance(want[sec], dict) else want[sec], got.get(sec)
+            if sec == "run":
+                a, b = {k: v for k, v in a.items() if k != "seed"}, {k: v for k, v in b.items() if k != "seed"}
+            if a != b:
+                raise InputError(f"seeds: {p} is not a run of case {case['name']!r} (differs in [{sec}]); "
+                                 "allowed: runs that differ only in run.seed")
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"seeds: run.seed repeats ({seeds}); allowed: distinct seeds")
+    return seeds
+
+
+def combine(values: list[np.ndarray], errors: list | None, weights: np.ndarray):
+    """(mean, stderr, seed-to-seed stderr, pooled within-seed stderr) over seeds, cell by cell."""
+    a = np.stack(values)
+    w = weights.reshape((-1,) + (1,) * (a.ndim - 1))
+    ok = np.isfinite(a)
+    wsum = np.sum(np.where(ok, w, 0.0), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.sum(np.where(ok, w * a, 0.0), axis=0) / wsum
+        n_ok = ok.sum(axis=0)
+        seed_se = np.where(n_ok >= 2, np.nanstd(np.where(ok, a, np.nan), axis=0, ddof=1) / np.sqrt(n_ok), np.nan) \
+            if len(values) >= 2 else np.full(mean.shape, np.nan)
+        pooled = None
+        if errors is not None:
+            e = np.stack(errors)
+            pooled = np.sqrt(np.sum(np.where(ok, (w * e) ** 2, 0.0), axis=0)) / wsum
+    se = np.fmax(seed_se, pooled) if pooled is not None else seed_se
+    return mean, se, seed_se, pooled
+
+
+def _datasets(group: h5py.Group) -> list[str]:
+    return [k for k, d in group.items() if isinstance(d, h5py.Dataset) and not k.endswith(("_stderr", "_seeds",
+            "_cycles")) and k not in ("phase", "time") and "CLASS" not in d.attrs]
+
+
+def _write_group(out: h5py.File, name: str, sources: list[h5py.File], weights: np.ndarray, grid: Grid,
+                 floor: float) -> None:
+    first = sources[0][name]
+    phase = first["phase"][()] if "phase" in first else None
+    done = {}
+    for var in _datasets(first):
+        errs = [f[name][f"{var}_stderr"][()] for f in sources] if f"{var}_stderr" in first else None
+        done[var] = combine([f[name][var][()] for f in sources], errs, weights)
+    for var, jname in RATIOS.items():  # velocities: ratios of the combined means
+        if var in done and jname in done and "rho" in done:
+            m, se, s_se, pooled = done[var]
+            done[var] = (velocity(done["rho"][0], done[jname][0], floor), se, s_se, pooled)
+    if "psi" in done:
+        done["psi"] = (stream_function(done["jx"][0], done["jz"][0], grid)[0], None, None, None)
+    if "vorticity" in done and "vx" in done and "vz" in done:
+        done["vorticity"] = (vorticity(np.nan_to_num(done["vx"][0]), np.nan_to_num(done["vz"][0]), grid),
+                             None, None, None)
+    for var, (m, se, s_se, pooled) in done.items():
+        src_has_err = f"{var}_stderr" in first
+        write_var(out, name, var, m, stderr=se if src_has_err else None, phase=phase,
+                  attrs={k: v for k, v in first[var].attrs.items() if k not in ("DIMENSION_LIST", "REFERENCE_LIST")})
+        if src_has_err:
+            for suffix, arr in (("_stderr_seeds", s_se), ("_stderr_cycles", pooled)):
+                if arr is not None:
+                    out[name].create_dataset(var + suffix, data=arr, compression="gzip", compression_opts=4)
+    for k, v in first.attrs.items():
+        out[name].attrs[k] = v
+
+
+def combine_seeds(paths, case_path, out, force: bool = False) -> Path:
+    """Combine the fields of several seeds of one case into `out` (see the module doc)."""
+    case = load_case(case_path)
+    out = Path(out)
+    if len(paths) < 1:
+        raise InputError("seeds: no fields.h5 given; allowed: one or more")
+    files = [open_artifact(p, "fields") for p in paths]
+    try:
+        seeds = _check_same_experiment(case, files, paths)
+        h = config_hash("seeds", VERSION, [str(f.attrs["input_hash"]) for f in files], case_config(case))
+        if out.exists() and up_to_date(out, h) and not force:
+            print(f"granconv seeds: {out} is up to date (skipped)", file=sys.stderr)
+            return out
+        g = files[0]["grid"].attrs
+        grid = Grid(float(g["width"]), float(g["height"]), int(g["nx"]), int(g["nz"]))
+        for f, p in zip(files, paths):
+            if dict(f["grid"].attrs) != dict(g):
+                raise InputError(f"seeds: {p} is on another grid than {paths[0]}; allowed: the same cg grid")
+        weights = np.array([float(f.attrs.get("n_cycles_used", 1)) for f in files])
+        attrs = {k: v for k, v in files[0].attrs.items() if k not in OWN_ATTRS}
+        attrs.update({"seeds": json.dumps(seeds), "n_seeds": len(seeds), "n_cycles_used": int(weights.sum()),
+                      "seed_input_hashes": json.dumps([str(f.attrs["input_hash"]) for f in files]),
+                      "stderr": "max(seed-to-seed std/sqrt(S), pooled cycle-to-cycle) of the cycle-weighted mean"})
+        if out.exists():
+            set_aside(out)
+        with atomic_h5(out, input_hash=h, case=case_config(case), stage="cg", extra_attrs=attrs) as f:
+            write_grid(f, grid)
+            for name in GROUPS:
+                if name != "snapshots" and all(name in s for s in files):
+                    _write_group(f, name, files, weights, grid, float(attrs.get("density_floor", 0.0)))
+    finally:
+        for f in files:
+            f.close()
+    print(f"granconv seeds: wrote {out}: seeds {seeds}, {int(weights.sum())} cycles in all", file=sys.stderr)
+    return out
+
+
+def run(args) -> int:
+    combine_seeds(args.fields, args.case, args.out, force=args.force)
+    return 0
