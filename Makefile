@@ -28,6 +28,8 @@ $(VENV)/.installed: pyproject.toml
 
 run:
 	$(VENV)/bin/granconv sweep compare/examples/default.toml --out $(RUNDIR)
+	@echo "--- verdicts (parameters, grid, convergence, flags): $(RUNDIR)/report/summary.txt"
+	@cat $(RUNDIR)/report/summary.txt
 
 test:
 	$(PYTEST) -m "not slow and not bench" -q

@@ -81,12 +81,30 @@ def _datasets(group: h5py.Group) -> list[str]:
             "_cycles")) and k not in ("phase", "time") and "CLASS" not in d.attrs]
 
 
+def _write_aux(group: h5py.Group, var: str, sources: list[h5py.File], name: str) -> None:
+    """A dataset that is not a field: counts add up over the seeds, anything else must agree."""
+    vals = [np.asarray(f[name][var][()]) for f in sources]
+    if "count" in var or vals[0].dtype.kind in "iu":
+        data = np.sum(vals, axis=0)
+    elif all(np.array_equal(v, vals[0]) for v in vals):
+        data = vals[0]
+    else:
+        raise InputError(f"seeds: {name}/{var} differs between the seeds' fields; allowed: equal bookkeeping")
+    d = group.create_dataset(var, data=data)
+    for k, v in sources[0][name][var].attrs.items():
+        if k not in ("DIMENSION_LIST", "REFERENCE_LIST"):
+            d.attrs[k] = v
+
+
 def _write_group(out: h5py.File, name: str, sources: list[h5py.File], weights: np.ndarray, grid: Grid,
                  floor: float) -> None:
     first = sources[0][name]
     phase = first["phase"][()] if "phase" in first else None
     done = {}
     for var in _datasets(first):
+        if first[var].shape[-2:] != (grid.nz, grid.nx):  # per-bin bookkeeping (e.g. phase/count): summed
+            _write_aux(out[name] if name in out else out.create_group(name), var, sources, name)
+            continue
         errs = [f[name][f"{var}_stderr"][()] for f in sources] if f"{var}_stderr" in first else None
         done[var] = combine([f[name][var][()] for f in sources], errs, weights)
     for var, jname in RATIOS.items():  # velocities: ratios of the combined means

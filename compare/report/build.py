@@ -1,6 +1,9 @@
 """The report's content: figures (compare.report.plots) and plain data for the Jinja2 template
-templates/report.html, which holds all of the HTML (autoescaped: case names, descriptions and
-messages cannot inject markup)."""
+templates/report.html, which holds all of the HTML. Jinja2 rather than string.Template: the page
+is tables and sections repeated per case, model and method, which need loops and conditionals in
+the template (string.Template would push the markup back into Python), and autoescaping, so that
+case names, descriptions and fit messages cannot inject markup. It costs no new install: the
+pinned `distributed` already requires it."""
 from __future__ import annotations
 
 import base64
@@ -233,6 +236,22 @@ def bench_section(docs: Path) -> dict:
     return {"figures": figures, "tables": tables}
 
 
+def summary_text(overview: list[dict]) -> str:
+    """The verdicts as plain text (OUT/summary.txt; `make run` prints it): one line per case and model."""
+    lines = []
+    for r in overview:
+        lines.append(f"{r['name']}: Γ = {r['gamma']}, h_bed/W = {r['aspect']}, DEM rolls {r['dem_rolls']}, "
+                     f"best model: {r['best']}")
+        for m, cell in zip(("A", "B"), r["models"]):
+            if cell is None:
+                continue
+            i = cell["info"]
+            flags = f"  [{'; '.join(i['flags'])}]" if i["flags"] else ""
+            lines.append(f"  model {m}: {cell['verdict']} ({cell['rolls']} rolls) at {i['params']} ({i['source']}), "
+                         f"{i['grid']} cells, {i['convergence']}{flags}")
+    return "\n".join(lines) + "\n"
+
+
 def render(context: dict) -> str:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True,
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
@@ -247,10 +266,11 @@ def build_report(dirs: list[Path], out: Path, docs: Path) -> Path:
     sections = [case_section(c, infos, figs) for c in cases]
     figs["rolls_vs_aspect"] = plots.png_bytes(plots.fig_rolls_vs_aspect([c.cmp for c in cases]))
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    overview = overview_rows(cases, infos)
     page = render({
         "title": "Granular convection: DEM versus continuum models A and B",
         "subtitle": f"{len(cases)} case(s): " + ", ".join(c.name for c in cases) + f" · generated {now}",
-        "overview": overview_rows(cases, infos), "cases": sections,
+        "overview": overview, "cases": sections,
         "aspect_fig": data_uri(figs["rolls_vs_aspect"]), "fits": fits_section(cases, figs),
         "stability": stability_section(cases, figs), "bench": bench_section(docs),
         "footer": f"granconv {code_version()} · paper units: length g/ω², time 1/ω, velocity g/ω; "
@@ -261,8 +281,10 @@ def build_report(dirs: list[Path], out: Path, docs: Path) -> Path:
         with atomic_path(out / f"{k}.png") as tmp:
             tmp.write_bytes(png)
     index = out / "index.html"
+    with atomic_path(out / "summary.txt") as tmp:
+        tmp.write_text(summary_text(overview))
     with atomic_path(index) as tmp:
         tmp.write_text(page)
-    for p in [index] + [out / f"{k}.png" for k in figs]:
+    for p in [index, out / "summary.txt"] + [out / f"{k}.png" for k in figs]:
         p.chmod(0o644)  # a report is for reading (mkstemp made it private)
     return index

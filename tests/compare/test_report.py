@@ -55,8 +55,19 @@ def rendered(tmp_path_factory):
     base = tmp_path_factory.mktemp("report")
     root = base / "sweep"
     root.mkdir()
-    _case_dir(root, "square", 45.0, fit=True, stability=True)
+    sq = _case_dir(root, "square", 45.0, fit=True, stability=True)
     _case_dir(root, "tall", 80.0)
+    with h5py.File(sq / "solution_A.h5", "r+") as f:  # as granconv solve records a fallback and a convergence
+        f.attrs["parameter_source"] = "case (fit unusable)"
+        f.attrs["fit_problems"] = json.dumps(["equation fit explains 2% of the variance (< 50%)"])
+        f.attrs["params_json"] = json.dumps({"T": 10.0, "R": 10.0, "nx": 24, "nz": 36})
+        f.attrs["convergence"] = "none"
+        f.attrs["periods"] = 400
+    with h5py.File(sq / "solution_B.h5", "r+") as f:
+        f.attrs["parameter_source"] = "fit"
+        f.attrs["fit_values"] = json.dumps({"c0_sq": {"value": 0.5, "stderr": 0.05}})
+        f.attrs["params_json"] = json.dumps({"c0_sq": 0.5, "mu": 0.1, "tau": 1.0, "nx": 12, "nz": 18})
+        f.attrs["convergence"] = "periodic"
     out = base / "rep"
     p = run_cli("report", root, "--out", out)
     return root, out, p
@@ -75,6 +86,11 @@ def test_report_html_is_self_contained(rendered):
     assert "not converged" in text and "square" in text and "tall" in text
     assert (out / "fields_square.png").exists() and (out / "rolls_vs_aspect.png").exists()
     assert (out / "sigma_eff_square.png").exists()
+    # beside each verdict: the parameters the model was solved at and the flags that qualify it
+    summary = (out / "summary.txt").read_text()
+    assert "model A" in summary and "fit unusable" in summary and "c0_sq = 0.5 ± 0.05, mu = 0.1" in summary
+    assert "neither periodic nor stationary within 400 periods" in text and "periodic after" in text
+    assert "explains 2% of the variance" in text and "ρ z" not in text and "rms z-score" in text
 
 
 def test_report_renders_in_chromium(rendered, tmp_path):
