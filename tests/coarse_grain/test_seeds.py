@@ -7,9 +7,10 @@ import numpy as np
 from granconv.case import case_config, validate
 from granconv.fields import read_fields, stream_function, velocity, write_var
 
-from .conftest import assert_one_line_error, run_cli
-from .test_compare import _grid, _write
-from .test_compare_synth import small_case, write_case_toml
+from tests.helpers.cli import assert_one_line_error, run_cli
+from tests.helpers.synthetic_fields import continuum_grid as _grid
+from tests.helpers.synthetic_fields import small_case, write_case_toml
+from tests.helpers.synthetic_fields import write_roll_bed as _write
 
 
 def _seed_fields(tmp_path, case, seeds, err=1e-3):
