@@ -82,7 +82,8 @@ def solution_info(sol, model: str) -> dict:
                     "no convergence criterion recorded"
         flags.append("convergence not tested")
     elif conv in ("periodic", "stationary"):
-        conv_text = f"{conv} after {a.get('periods', '?')} periods (residual {fmt(a.get('convergence_residual'), 2)})"
+        conv_text = f"{conv} after {a.get('periods', '?')} periods (residual {fmt(a.get('convergence_residual'), 2)}" \
+                    f"{', tolerance ' + fmt(a.get('convergence_tol'), 2) if 'convergence_tol' in a else ''})"
     else:
         conv_text = f"neither periodic nor stationary within {a.get('periods', '?')} periods " \
                     f"(residual {fmt(a.get('convergence_residual'), 2)})"
