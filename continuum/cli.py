@@ -14,6 +14,8 @@ from granconv.artifacts import set_aside, up_to_date
 from granconv.case import load_case
 from granconv.errors import InputError
 
+from continuum.models import model_names
+
 
 def _positive_int(name):
     def conv(text):
@@ -38,8 +40,7 @@ def convergence_line(cv: dict) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from continuum.models import REGISTRY
-    p.add_argument("model", choices=sorted(REGISTRY), help="continuum model")
+    p.add_argument("model", choices=model_names(), help="continuum model")
     p.add_argument("case", help="case TOML file")
     p.add_argument("--out", required=True, help="case directory; writes solution_<model>.h5 there")
     p.add_argument("--nx", type=_positive_int("--nx"), help="cells across (default: continuum.nx)")

@@ -13,8 +13,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from granconv.case import MODEL_PARAMETERS, with_overrides
+from granconv.case import with_overrides
 from granconv.errors import InputError
+
+from continuum.models import case_keys
 
 MIN_VARIANCE_EXPLAINED = 0.5
 RELATIVE_RESIDUAL = "relative weighted residual"  # misfit = ||W(Aθ − y)|| / ||W y||: explained = 1 − misfit²
@@ -73,7 +75,7 @@ def read_fit(path: str | Path, model: str) -> FittedParameters:
         raise InputError(f"--fit {p}: not a granconv fit result (no 'best' parameters)") from None
     if fit_model != model:
         raise InputError(f"--fit {p}: a fit of model {fit_model}, not of model {model}")
-    keys = MODEL_PARAMETERS[model]
+    keys = case_keys(model)
     name = str(rec.get("best_method", "?"))
     method = (rec.get("methods") or {}).get(name) or {}
     values, overrides = {}, {}

@@ -18,174 +18,106 @@ import copy
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from granconv.errors import InputError
+from granconv.schema import Field, check_value, choice, integer, invalid, number
 from granconv.units import Units
+from continuum.models import declarations
+from continuum.models.base import parameter_values
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
-@dataclass(frozen=True)
-class Field:
-    kind: type | tuple  # float, int, bool, str; or a tuple of allowed strings
-    default: Any
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-    doc: str = ""
-    optional: bool = False  # default None allowed
-
-    def range_text(self) -> str:
-        if isinstance(self.kind, tuple):
-            return "one of " + ", ".join(repr(c) for c in self.kind)
-        if self.kind is bool:
-            return "true or false"
-        if self.kind is str:
-            return "a string"
-        lo = "-inf" if self.lo is None else f"{self.lo:g}"
-        hi = "inf" if self.hi is None else f"{self.hi:g}"
-        lb = "(" if self.lo_open or self.lo is None else "["
-        rb = ")" if self.hi_open or self.hi is None else "]"
-        what = "an integer" if self.kind is int else "a number"
-        return f"{what} in {lb}{lo}, {hi}{rb}"
-
-
-def F(default, lo=None, hi=None, doc="", lo_open=False, hi_open=False, optional=False):
-    return Field(float, default, lo, hi, lo_open, hi_open, doc, optional)
-
-
-def I(default, lo=None, hi=None, doc="", optional=False):
-    return Field(int, default, lo, hi, False, False, doc, optional)
-
-
-def C(default, *choices, doc=""):
-    return Field(tuple(choices), default, doc=doc)
-
-
-SCHEMA: dict[str, dict[str, Field]] = {
+SOLVER_SETTINGS: dict[str, dict[str, Field]] = {
     "drive": {
-        "gamma": F(3.0, 0.0, 20.0, "dimensionless peak acceleration Γ = Aω²/g"),
-        "frequency_hz": F(25.0, 0.5, 500.0, "vibration frequency f = ω/2π"),
+        "gamma": number(3.0, 0.0, 20.0, "dimensionless peak acceleration Γ = Aω²/g"),
+        "frequency_hz": number(25.0, 0.5, 500.0, "vibration frequency f = ω/2π"),
     },
     "box": {
-        "width_mm": F(80.0, 0.0, 10000.0, "inner width W (x)", lo_open=True),
-        "height_mm": F(80.0, 0.0, 10000.0, "inner height to the rigid lid (z)", lo_open=True),
-        "gap_mm": F(1.2, 0.0, 1000.0, "slab thickness between front and back plates (y)", lo_open=True),
+        "width_mm": number(80.0, 0.0, 10000.0, "inner width W (x)", lo_open=True),
+        "height_mm": number(80.0, 0.0, 10000.0, "inner height to the rigid lid (z)", lo_open=True),
+        "gap_mm": number(1.2, 0.0, 1000.0, "slab thickness between front and back plates (y)", lo_open=True),
     },
     "grains": {
-        "diameter_mm": F(1.0, 0.01, 100.0, "mean grain diameter d"),
-        "size_spread": F(0.1, 0.0, 0.5, "relative half-width of the uniform diameter distribution", hi_open=True),
-        "density_kg_m3": F(2500.0, 10.0, 30000.0, "material density"),
-        "youngs_modulus_pa": F(1.0e7, 5.0e6, 1.0e12, "Young's modulus (LIGGGHTS needs > 5e6 Pa)"),
-        "poisson_ratio": F(0.3, 0.0, 0.5, "Poisson ratio", hi_open=True),
-        "restitution": F(0.9, 0.05, 1.0, "grain-grain coefficient of restitution"),
-        "wall_restitution": F(0.9, 0.05, 1.0, "grain-wall coefficient of restitution"),
-        "friction": F(0.5, 0.0, 2.0, "grain-grain Coulomb friction coefficient"),
-        "wall_friction": F(0.5, 0.0, 2.0, "grain-wall Coulomb friction coefficient"),
+        "diameter_mm": number(1.0, 0.01, 100.0, "mean grain diameter d"),
+        "size_spread": number(0.1, 0.0, 0.5, "relative half-width of the uniform diameter distribution", hi_open=True),
+        "density_kg_m3": number(2500.0, 10.0, 30000.0, "material density"),
+        "youngs_modulus_pa": number(1.0e7, 5.0e6, 1.0e12, "Young's modulus (LIGGGHTS needs > 5e6 Pa)"),
+        "poisson_ratio": number(0.3, 0.0, 0.5, "Poisson ratio", hi_open=True),
+        "restitution": number(0.9, 0.05, 1.0, "grain-grain coefficient of restitution"),
+        "wall_restitution": number(0.9, 0.05, 1.0, "grain-wall coefficient of restitution"),
+        "friction": number(0.5, 0.0, 2.0, "grain-grain Coulomb friction coefficient"),
+        "wall_friction": number(0.5, 0.0, 2.0, "grain-wall Coulomb friction coefficient"),
     },
     "fill": {
-        "n_grains": I(None, 10, 2_000_000, "number of grains (give this or layers)", optional=True),
-        "layers": F(None, 0.5, 2000.0, "fill height in grain layers (give this or n_grains)", optional=True),
-        "packing_fraction": F(0.8, 0.3, 0.91, "settled packing (area fraction in a monolayer slab, volume fraction otherwise)"),
+        "n_grains": integer(None, 10, 2_000_000, "number of grains (give this or layers)", optional=True),
+        "layers": number(None, 0.5, 2000.0, "fill height in grain layers (give this or n_grains)", optional=True),
+        "packing_fraction": number(0.8, 0.3, 0.91, "settled packing (area fraction in a monolayer slab, volume fraction otherwise)"),
     },
     "run": {
-        "settle_time_s": F(0.5, 0.0, 100.0, "settling time after insertion, before vibration"),
-        "cycles": I(200, 1, 1_000_000, "vibration cycles after settling"),
-        "transient_cycles": I(20, 0, 1_000_000, "cycles skipped by averaging as transient"),
-        "phases_per_cycle": I(16, 1, 1024, "evenly spaced dump phases per cycle"),
-        "seed": I(1, 0, 2**31 - 1, "random seed (mapped to a LIGGGHTS prime > 10000)"),
-        "timestep_fraction": F(0.15, 0.001, 2.0, "DEM step as a fraction of the Rayleigh time"),
-        "frame": C("box", "box", "lab", doc="vibrate by modulated gravity (box) or a moving mesh (lab)"),
+        "settle_time_s": number(0.5, 0.0, 100.0, "settling time after insertion, before vibration"),
+        "cycles": integer(200, 1, 1_000_000, "vibration cycles after settling"),
+        "transient_cycles": integer(20, 0, 1_000_000, "cycles skipped by averaging as transient"),
+        "phases_per_cycle": integer(16, 1, 1024, "evenly spaced dump phases per cycle"),
+        "seed": integer(1, 0, 2**31 - 1, "random seed (mapped to a LIGGGHTS prime > 10000)"),
+        "timestep_fraction": number(0.15, 0.001, 2.0, "DEM step as a fraction of the Rayleigh time"),
+        "frame": choice("box", "box", "lab", doc="vibrate by modulated gravity (box) or a moving mesh (lab)"),
         "record_contacts": Field(bool, True, doc="dump per-contact forces for the contact stress (most of the pressure in a dense bed)"),
         "euler_check": Field(bool, False, doc="also record LIGGGHTS's own fix ave/euler cell averages (box frame)"),
     },
     "cg": {
-        "kernel": C("lucy", "lucy", "gaussian", doc="coarse-graining kernel"),
-        "width_d": F(2.0, 0.0, 50.0, "kernel width in mean grain diameters", lo_open=True),
-        "nx": I(None, 2, 4096, "grid cells across (default: continuum.nx)", optional=True),
-        "nz": I(None, 2, 4096, "grid cells up (default: continuum.nz)", optional=True),
-        "phase_bins": I(None, 1, 1024, "phase bins (default: run.phases_per_cycle)", optional=True),
-        "density_floor": F(0.01, 0.0, 1.0, "volume fraction below which v is masked", lo_open=True),
+        "kernel": choice("lucy", "lucy", "gaussian", doc="coarse-graining kernel"),
+        "width_d": number(2.0, 0.0, 50.0, "kernel width in mean grain diameters", lo_open=True),
+        "nx": integer(None, 2, 4096, "grid cells across (default: continuum.nx)", optional=True),
+        "nz": integer(None, 2, 4096, "grid cells up (default: continuum.nz)", optional=True),
+        "phase_bins": integer(None, 1, 1024, "phase bins (default: run.phases_per_cycle)", optional=True),
+        "density_floor": number(0.01, 0.0, 1.0, "volume fraction below which v is masked", lo_open=True),
     },
     "continuum": {
-        "T": F(10.0, 0.0, 1e6, "model A temperature (g/ω)²", lo_open=True),
-        "R": F(10.0, 0.0, 1e9, "model A Reynolds number g²/(ω³ν)", lo_open=True),
-        "chi": F(0.0, 0.0, 100.0, "bulk-viscosity factor χ"),
-        "b": F(0.0, 0.0, 100.0, "excluded-volume constant of P = Tρ/(1 − bρ)"),
-        "mean_density": F(None, 0.0, 1.0, "mean solid fraction (default: from the fill)", lo_open=True, optional=True),
-        "height": C("lid", "lid", "bed", doc="continuum box height: DEM lid height or settled bed height"),
-        "nx": I(32, 2, 4096, "grid cells across"),
-        "nz": I(32, 2, 4096, "grid cells up"),
-        "cycles": I(20, 1, 1_000_000, "periods integrated (converge = off); otherwise the fewest periods before a criterion may end the run"),
-        "average_cycles": I(5, 1, 1_000_000, "last periods used for the averages"),
-        "phase_bins": I(16, 1, 1024, "phase bins of the phase-resolved output"),
-        "integrator": C("imex", "imex", "explicit", doc="time stepper"),
-        "cfl": F(0.4, 0.0, 1.0, "Courant number of the adaptive step", lo_open=True),
-        "x_boundary": C("wall", "wall", "periodic", doc="side walls (no slip) or periodic in x (nx = 1: a 1D column)"),
-        "perturbation": F(0.0, 0.0, 0.5, "relative amplitude of a smooth seeded initial density perturbation"),
-        "converge": C("auto", "auto", "periodic", "stationary", "off",
-                      doc="criterion that ends a solve: auto = periodic or stationary, whichever is met first "
-                          "(capped at max_cycles); off = exactly `cycles` periods (the criteria are still evaluated)"),
-        "max_cycles": I(400, 1, 1_000_000, "cap on the periods of a solve that runs until converged"),
-        "periodic_tol": F(1e-6, 0.0, 1.0, "periodic: largest period-to-period change of the cycle-mean fields and "
-                          "net row mass flux, relative to the field's scale", lo_open=True),
-        "stationary_tol": F(0.05, 0.0, 1.0, "stationary: standard error of the mean flow (psi) relative to its "
-                            "maximum", lo_open=True),
-        "accelerator": C("none", "none", "anderson",
-                         doc="periodic-orbit accelerator of the period map (none = plain stepping)"),
-    },
-    "model_b": {
-        "c0_sq": F(None, 0.0, 1e6, "sound speed squared (default: continuum.T)", lo_open=True, optional=True),
-        "mu": F(None, 0.0, 1e6, "kinematic viscosity (default: 1/continuum.R)", optional=True),
-        "tau": F(1.0, 0.0, 1e9, "relaxation time of v_z towards V(ρ,t)", lo_open=True),
-        "rho_c": F(0.6, 0.0, 1.0, "locking (close-packed) solid fraction", lo_open=True),
-        "beta": F(0.5, 0.0, 1.0, "exponent of V0 = (ρc − ρ)^β", lo_open=True),
+        "mean_density": number(None, 0.0, 1.0, "mean solid fraction (default: from the fill)", lo_open=True, optional=True),
+        "height": choice("lid", "lid", "bed", doc="continuum box height: DEM lid height or settled bed height"),
+        "nx": integer(32, 2, 4096, "grid cells across"),
+        "nz": integer(32, 2, 4096, "grid cells up"),
+        "cycles": integer(20, 1, 1_000_000, "periods integrated (converge = off); otherwise the fewest periods before a criterion may end the run"),
+        "average_cycles": integer(5, 1, 1_000_000, "last periods used for the averages"),
+        "phase_bins": integer(16, 1, 1024, "phase bins of the phase-resolved output"),
+        "integrator": choice("imex", "imex", "explicit", doc="time stepper"),
+        "cfl": number(0.4, 0.0, 1.0, "Courant number of the adaptive step", lo_open=True),
+        "x_boundary": choice("wall", "wall", "periodic", doc="side walls (no slip) or periodic in x (nx = 1: a 1D column)"),
+        "perturbation": number(0.0, 0.0, 0.5, "relative amplitude of a smooth seeded initial density perturbation"),
+        "converge": choice("auto", "auto", "periodic", "stationary", "off",
+                           doc="criterion that ends a solve: auto = periodic or stationary, whichever is met first "
+                               "(capped at max_cycles); off = exactly `cycles` periods (the criteria are still evaluated)"),
+        "max_cycles": integer(400, 1, 1_000_000, "cap on the periods of a solve that runs until converged"),
+        "periodic_tol": number(1e-6, 0.0, 1.0, "periodic: largest period-to-period change of the cycle-mean fields and "
+                               "net row mass flux, relative to the field's scale", lo_open=True),
+        "stationary_tol": number(0.05, 0.0, 1.0, "stationary: standard error of the mean flow (psi) relative to its "
+                                 "maximum", lo_open=True),
+        "accelerator": choice("none", "none", "anderson",
+                              doc="periodic-orbit accelerator of the period map (none = plain stepping)"),
     },
 }
 
+
+
+def _with_models(settings: dict[str, dict[str, Field]]) -> dict[str, dict[str, Field]]:
+    """The stage settings plus each model's parameters in the table its declaration names
+    (first in a table shared with stage settings: model A's T, R, chi, b in [continuum])."""
+    params: dict[str, dict[str, Field]] = {}
+    for name, decl in declarations().items():
+        table = params.setdefault(decl.SECTION, {})
+        for key, fld in decl.PARAMETERS.items():
+            if key in table or key in settings.get(decl.SECTION, {}):
+                raise InputError(f"model {name}: case key {decl.SECTION}.{key} is declared twice")
+            table[key] = fld
+    schema = {s: {**params.pop(s, {}), **fields} for s, fields in settings.items()}
+    return {**schema, **params}
+
+
+SCHEMA: dict[str, dict[str, Field]] = _with_models(SOLVER_SETTINGS)
 TOP_LEVEL = {"name", "description"}
-
-
-def _bad(key: str, value, fld: Field | None = None, why: str | None = None) -> InputError:
-    rng = why or f"allowed: {fld.range_text()}"
-    return InputError(f"case: {key} = {value!r} is invalid; {rng}")
-
-
-def _check_value(key: str, value, fld: Field):
-    if value is None and fld.optional:
-        return None
-    if isinstance(fld.kind, tuple):
-        if value not in fld.kind:
-            raise _bad(key, value, fld)
-        return value
-    if fld.kind is bool:
-        if not isinstance(value, bool):
-            raise _bad(key, value, fld)
-        return value
-    if fld.kind is str:
-        if not isinstance(value, str):
-            raise _bad(key, value, fld)
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _bad(key, value, fld)
-    if fld.kind is int:
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise _bad(key, value, fld)
-            value = int(value)
-    else:
-        value = float(value)
-        if not math.isfinite(value):
-            raise _bad(key, value, fld)
-    if fld.lo is not None and (value < fld.lo or (fld.lo_open and value == fld.lo)):
-        raise _bad(key, value, fld)
-    if fld.hi is not None and (value > fld.hi or (fld.hi_open and value == fld.hi)):
-        raise _bad(key, value, fld)
-    return value
 
 
 def validate(raw: dict, source: str = "case") -> dict:
@@ -198,12 +130,12 @@ def validate(raw: dict, source: str = "case") -> dict:
             raise InputError(f"case: unknown key {k!r} (typo?); allowed: {allowed}")
     name = raw.get("name", Path(source).stem if source != "case" else "case")
     if not isinstance(name, str) or not NAME_RE.match(name):
-        raise _bad("name", name, why="allowed: 1-64 characters of letters, digits, '_', '-', '.', starting with a letter or digit (no '/' or '..')")
+        raise invalid("name", name, why="allowed: 1-64 characters of letters, digits, '_', '-', '.', starting with a letter or digit (no '/' or '..')")
     if ".." in name:
-        raise _bad("name", name, why="allowed: no '..' in a case name")
+        raise invalid("name", name, why="allowed: no '..' in a case name")
     desc = raw.get("description", "")
     if not isinstance(desc, str):
-        raise _bad("description", desc, why="allowed: a string")
+        raise invalid("description", desc, why="allowed: a string")
     case: dict[str, Any] = {"name": name, "description": desc}
     for section, fields in SCHEMA.items():
         given = raw.get(section, {})
@@ -212,10 +144,14 @@ def validate(raw: dict, source: str = "case") -> dict:
         for k in given:
             if k not in fields:
                 raise InputError(f"case: unknown key {section}.{k} (typo?); allowed: {', '.join(fields)}")
-        case[section] = {k: _check_value(f"{section}.{k}", given.get(k, f.default), f)
+        case[section] = {k: check_value(f"{section}.{k}", given.get(k, f.default), f)
                          for k, f in fields.items()}
     _cross_checks(case)
     case["derived"] = derive(case)
+    for decl in declarations().values():
+        check = getattr(decl, "check_case", None)
+        if check is not None:
+            check(parameter_values(decl, case), case)
     return case
 
 
@@ -226,21 +162,18 @@ def _cross_checks(case: dict) -> None:
     dmax = g["diameter_mm"] * (1 + g["size_spread"])
     for key in ("width_mm", "height_mm"):
         if box[key] < 3 * dmax:
-            raise _bad(f"box.{key}", box[key], why=f"allowed: at least 3 largest grain diameters ({3 * dmax:g} mm)")
+            raise invalid(f"box.{key}", box[key], why=f"allowed: at least 3 largest grain diameters ({3 * dmax:g} mm)")
     if box["gap_mm"] < dmax:
-        raise _bad("box.gap_mm", box["gap_mm"], why=f"allowed: at least the largest grain diameter ({dmax:g} mm)")
+        raise invalid("box.gap_mm", box["gap_mm"], why=f"allowed: at least the largest grain diameter ({dmax:g} mm)")
     if run["transient_cycles"] >= run["cycles"]:
-        raise _bad("run.transient_cycles", run["transient_cycles"],
+        raise invalid("run.transient_cycles", run["transient_cycles"],
                    why=f"allowed: fewer than run.cycles ({run['cycles']})")
     if cont["converge"] != "off" and cont["max_cycles"] < cont["cycles"]:
-        raise _bad("continuum.max_cycles", cont["max_cycles"],
-                   why=f"allowed: at least continuum.cycles ({cont['cycles']})")
+        raise invalid("continuum.max_cycles", cont["max_cycles"],
+                      why=f"allowed: at least continuum.cycles ({cont['cycles']})")
     if cont["average_cycles"] > cont["cycles"]:
-        raise _bad("continuum.average_cycles", cont["average_cycles"],
+        raise invalid("continuum.average_cycles", cont["average_cycles"],
                    why=f"allowed: at most continuum.cycles ({cont['cycles']})")
-    mb = case["model_b"]
-    if mb["beta"] > 1:
-        raise _bad("model_b.beta", mb["beta"], why="allowed: 0 < beta <= 1")
 
 
 def _is_monolayer(case: dict) -> bool:
@@ -274,7 +207,7 @@ def settled_bed_height_mm(case: dict, n: int) -> float:
 def derive(case: dict) -> dict:
     """Quantities that follow from the case: units, paper-unit box, grain count, mean density."""
     u = Units(case["drive"]["frequency_hz"])
-    box, g, cont, mb = case["box"], case["grains"], case["continuum"], case["model_b"]
+    box, g, cont = case["box"], case["grains"], case["continuum"]
     n = grain_count(case)
     d, s = g["diameter_mm"], g["size_spread"]
     grain_volume = n * math.pi / 6 * d**3 * (1 + s**2)  # mm³; E[D³] = d³(1+s²) for D uniform on d(1±s)
@@ -284,8 +217,6 @@ def derive(case: dict) -> dict:
     if mean_density >= 1:
         raise InputError(f"case: the fill gives a mean solid fraction {mean_density:.3g} >= 1 in the "
                          "continuum box; allowed: fewer grains or a larger box")
-    if cont["b"] * mean_density >= 1:
-        raise _bad("continuum.b", cont["b"], why=f"allowed: b * mean_density < 1 (mean_density = {mean_density:.4g})")
     return {
         "n_grains": n,
         "grain_volume_mm3": grain_volume,
@@ -296,8 +227,6 @@ def derive(case: dict) -> dict:
         "continuum_width": u.length(box["width_mm"] * 1e-3),
         "continuum_height": u.length(Hc * 1e-3),
         "mean_density": mean_density,
-        "c0_sq": mb["c0_sq"] if mb["c0_sq"] is not None else cont["T"],
-        "mu": mb["mu"] if mb["mu"] is not None else 1.0 / cont["R"],
         "cg_nx": case["cg"]["nx"] or cont["nx"],
         "cg_nz": case["cg"]["nz"] or cont["nz"],
         "cg_phase_bins": case["cg"]["phase_bins"] or case["run"]["phases_per_cycle"],
@@ -332,14 +261,6 @@ def case_config(case: dict) -> dict:
     return {k: v for k, v in case.items() if k != "derived"}
 
 
-# the parameters each continuum model takes from the case, as fit results name them
-MODEL_PARAMETERS = {
-    "A": {"T": "continuum.T", "R": "continuum.R", "chi": "continuum.chi", "b": "continuum.b"},
-    "B": {"c0_sq": "model_b.c0_sq", "mu": "model_b.mu", "tau": "model_b.tau",
-          "rho_c": "model_b.rho_c", "beta": "model_b.beta"},
-}
-
-
 def with_overrides(case: dict, overrides: dict | None) -> dict:
     """A new validated case with dotted keys replaced, e.g. {"continuum.T": 12.0, "drive.gamma": 1.3}."""
     if not overrides:
@@ -357,3 +278,4 @@ def with_overrides(case: dict, overrides: dict | None) -> dict:
 
 def units_of(case: dict) -> Units:
     return Units(case["drive"]["frequency_hz"])
+

@@ -21,6 +21,8 @@ from granconv.case import case_config, load_case, units_of
 from granconv.errors import InputError
 from granconv.fields import read_fields
 
+from continuum.models import model_names
+
 from compare.comparison.field_errors import field_errors
 from compare.comparison.same_case import check_same_case
 from compare.comparison.matching import best_model, match_rolls
@@ -52,8 +54,10 @@ def require(run_dir: Path, name: str) -> Path:
 
 def parse_models(text: str) -> tuple[str, ...]:
     ms = tuple(m.strip() for m in text.split(",") if m.strip())
-    if not ms or any(m not in ("A", "B") for m in ms) or len(set(ms)) != len(ms):
-        raise InputError(f"--models = {text!r} is invalid; allowed: A, B or A,B")
+    known = model_names()
+    if not ms or any(m not in known for m in ms) or len(set(ms)) != len(ms):
+        raise InputError(f"--models = {text!r} is invalid; allowed: distinct names among {', '.join(known)}, "
+                         "comma-separated")
     return ms
 
 

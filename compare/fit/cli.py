@@ -24,13 +24,15 @@ from granconv.case import case_config, load_case
 from granconv.errors import InputError
 from granconv.fields import read_fields
 
+from continuum.models import model_names
+
 from compare.comparison.same_case import check_same_case
 from compare.fit.common import case_value, parse_free
 from compare.fit.equation import N_BOOT, fit_equation
 
 
 def add_arguments(p) -> None:
-    p.add_argument("model", choices=["A", "B"], help="continuum model whose coefficients are fitted")
+    p.add_argument("model", choices=model_names(), help="continuum model whose coefficients are fitted")
     p.add_argument("fields", nargs="+", help="coarse-grained fields.h5 (phase-resolved); several (seeds of one case) "
                    "for --method constitutive")
     p.add_argument("--case", required=True, help="the case file the fields belong to")
@@ -123,7 +125,7 @@ def run_fit(model: str, fields_path, case_path, out, *, args) -> dict:
         from compare.fit.forward import default_forward, fit_forward
         st = forward_settings(case, model, args)
         bar = _bar(args.max_solves)
-        prior = {n: case_value(case, n) for n in free}
+        prior = {n: case_value(case, model, n) for n in free}
         start = eq.values if eq.converged else prior
         try:
             fw = fit_forward(fs, case, model, free, start, fallback=prior,

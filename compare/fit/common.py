@@ -1,46 +1,55 @@
-"""What both fit methods share: the parameters of each model and the result record."""
+"""What both fit methods share: the parameters of each model (from its declaration) and the result record."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from granconv.case import MODEL_PARAMETERS, with_overrides
+from granconv.case import parameter_values, with_overrides
 from granconv.errors import InputError
 
-# model → parameters that may be fitted, in order; DEFAULT_FREE are fitted unless told otherwise
-PARAMS = {model: tuple(keys) for model, keys in MODEL_PARAMETERS.items()}
-DEFAULT_FREE = {"A": ("T", "R"), "B": ("c0_sq", "mu", "tau")}
-# where each parameter lives in the case file (one home: granconv.case.MODEL_PARAMETERS)
-CASE_KEY = {name: tuple(key.split(".")) for keys in MODEL_PARAMETERS.values() for name, key in keys.items()}
+from continuum.models import case_keys, declaration
+
+
+def parameters(model: str) -> tuple[str, ...]:
+    """The parameters of `model` that may be fitted, in declaration order."""
+    return tuple(declaration(model).PARAMETERS)
+
+
+def default_free(model: str) -> tuple[str, ...]:
+    """The parameters fitted unless told otherwise (declared `fitted=True`)."""
+    return tuple(n for n, p in declaration(model).PARAMETERS.items() if p.fitted)
+
+
+def with_role(model: str, role: str) -> str | None:
+    """The parameter of `model` that plays `role` in the momentum equation, or None."""
+    return next((n for n, p in declaration(model).PARAMETERS.items() if p.role == role), None)
 
 
 def parse_free(model: str, text: str | None) -> tuple[str, ...]:
     """`--free T,R,chi` → a checked tuple of parameter names of `model`."""
     if not text:
-        return DEFAULT_FREE[model]
+        return default_free(model)
     names = tuple(s.strip() for s in text.split(",") if s.strip())
+    allowed = parameters(model)
     for n in names:
-        if n not in PARAMS[model]:
-            raise InputError(f"--free: {n!r} is not a parameter of model {model}; allowed: {', '.join(PARAMS[model])}")
-    if model == "A" and "T" not in names:
-        raise InputError("--free: model A fits need T among the free parameters")
-    if model == "B" and "c0_sq" not in names:
-        raise InputError("--free: model B fits need c0_sq among the free parameters")
+        if n not in allowed:
+            raise InputError(f"--free: {n!r} is not a parameter of model {model}; allowed: {', '.join(allowed)}")
+    pressure = with_role(model, "pressure")
+    if pressure is not None and pressure not in names:
+        raise InputError(f"--free: model {model} fits need {pressure} among the free parameters")
     return names
 
 
-def case_value(case: dict, name: str) -> float:
-    """Current (prior) value of a parameter from the case, model B's defaults resolved via `derived`."""
-    if name in ("c0_sq", "mu"):
-        return float(case["derived"][name])
-    sec, key = CASE_KEY[name]
-    return float(case[sec][key])
+def case_value(case: dict, model: str, name: str) -> float:
+    """Current (prior) value of a parameter of `model` in the case, defaults resolved."""
+    return float(parameter_values(declaration(model), case)[name])
 
 
-def with_params(case: dict, params: dict) -> dict:
+def with_params(case: dict, model: str, params: dict) -> dict:
     """A validated copy of `case` with the given parameter values written into their sections."""
-    return with_overrides(case, {".".join(CASE_KEY[n]): float(v) for n, v in params.items()})
+    keys = case_keys(model)
+    return with_overrides(case, {keys[n]: float(v) for n, v in params.items()})
 
 
 @dataclass

@@ -34,8 +34,10 @@ from scipy import optimize
 from granconv.errors import InputError
 from granconv.fields import velocity
 
-from compare.fit.common import MethodResult, case_value
+from compare.fit.common import MethodResult, case_value, parameters
 from compare.fit.terms import dt_spectral, fit_mask, phase_data
+
+CONSTITUTIVE_MODELS = ("A", "B")  # models whose stress relations this method writes out
 
 FVE_MIN = 0.5          # a relation explaining less than this is flagged
 N_BOOT = 200
@@ -646,9 +648,13 @@ def fit_constitutive(fss, case: dict, model: str, free: tuple[str, ...], *, n_bo
                      n_noise: int = N_NOISE, seed: int = 0, maps_path=None, maps_hash: str = "") -> MethodResult:
     """Method 3 on one or more fields files (seeds of one case): values, errors, FVE, regions, maps."""
     t0, c0 = time.perf_counter(), time.process_time()
+    if model not in CONSTITUTIVE_MODELS:
+        raise InputError(f"constitutive fit: model = {model!r} is invalid; allowed: "
+                         f"{', '.join(CONSTITUTIVE_MODELS)} (the relations are written for their laws)")
     sds = [stress_data(fs, case) for fs in fss]
     _check_sets(sds)
-    fixed = {n: case_value(case, n) for n in ("chi", "b", "tau", "rho_c", "beta") if n not in free}
+    fixed = {n: case_value(case, model, n) for n in ("chi", "b", "tau", "rho_c", "beta")
+             if n in parameters(model) and n not in free}
     rho_max = max(float(np.nanmax(sd.rho)) for sd in sds)
     rels, noise = _fit_all(sds, model, free, fixed, rho_max, n_noise=n_noise, seed=seed + 1)
     values, se = physical(model, rels, free)

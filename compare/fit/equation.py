@@ -1,10 +1,16 @@
 """Method 1, equation-based: coefficients by weighted, regularised linear least squares.
 
-The phase-resolved fields give every term of the momentum equations (compare.fit.terms)
-except the coefficients, which enter linearly: (T, 1/R[, χ/R]) for model A and
-(c0², μ, 1/τ) for model B. The parameters that enter non-linearly (b of model A,
-ρc and β of model B) are profiled: an outer bounded minimisation of the residual
-over them, with the linear solve inside (variable projection).
+The phase-resolved fields give every term of the momentum equation (compare.fit.terms),
+the template every model declaration fills (continuum.models):
+
+    ρ(∂t v + v·∇v) − ρ a(t) = −θ_P ∇Π(ρ) + θ_ν ρ[∇²v + χ∇(∇·v)] (+ θ_χ ρ∇(∇·v)) (+ θ_τ ẑ ρ(V − v_z))
+
+The coefficients θ enter linearly; which parameter each one is comes from the declared
+roles: "pressure" (P = θ_P Π, Π the EOS at unit scale), "viscosity" / "inverse_viscosity"
+(θ_ν = ν or 1/ν), "bulk_ratio" (θ_χ = νχ when χ is free), "relaxation_time" (θ_τ = 1/τ).
+The parameters that enter non-linearly (no role: b of model A, ρc and β of model B) are
+profiled: an outer bounded minimisation of the residual over them, with the linear solve
+inside (variable projection).
 
 Rows are weighted by 1/σ of the left-hand side when the fields carry error bars
 (compare.fit.terms.row_sigma), else uniformly. Noisy fields make noisy regressors
@@ -18,61 +24,108 @@ the outer parameters re-optimised each time).
 """
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
 
 from granconv.errors import InputError
 
-from compare.fit.common import MethodResult, case_value
-from compare.fit.terms import (PhaseData, Terms, field_noise, momentum_terms, perturbed, phase_data, pressure_gradient,
-                        relaxation_drive, row_sigma)
+from continuum.models import declaration
+from continuum.models.base import body_force_of
+
+from compare.fit.common import MethodResult, case_value, parameters
+from compare.fit.terms import (PhaseData, Terms, field_noise, momentum_terms, perturbed, phase_data,
+                               relaxation_drive, row_sigma)
 
 RIDGE = 1e-6
 N_BOOT = 200
 N_NOISE = 16   # Monte-Carlo draws for the errors-in-variables correction
 
 
-def _linear_names(model: str, free: tuple[str, ...]) -> list[str]:
-    if model == "A":
-        return ["T", "inv_R"] + (["chiR"] if "chi" in free else [])
-    return ["c0_sq", "mu"] + (["inv_tau"] if "tau" in free else [])
+ROLE_COLUMN = {"pressure": "pressure", "viscosity": "viscous", "inverse_viscosity": "viscous",
+               "bulk_ratio": "bulk", "relaxation_time": "relaxation"}
 
 
-def _system(terms: Terms, model: str, free, outer: dict, fixed: dict):
+@dataclass
+class Form:
+    """A model's momentum equation as linear columns: which parameter each coefficient is."""
+    model: str
+    decl: object
+    free: tuple
+    case_values: dict     # every parameter's value in the case (the fixed ones and the prior)
+    gamma: float
+    role: dict            # role → parameter name
+    columns: list         # linear columns in order: "pressure", "viscous", "bulk", "relaxation"
+    outer: list           # (name, lo, hi) of the profiled parameters
+
+    def param(self, column: str) -> str:
+        return next(self.role[r] for r, c in ROLE_COLUMN.items() if c == column and r in self.role)
+
+    def values_at(self, outer: dict) -> dict:
+        """All parameter values with the profiled ones at `outer`."""
+        return {**self.case_values, **outer}
+
+
+def equation_form(case: dict, model: str, free: tuple, rho_data_max: float) -> Form:
+    decl = declaration(model)
+    role = {p.role: n for n, p in decl.PARAMETERS.items() if p.role}
+    if "pressure" not in role:
+        raise InputError(f"equation fit: model {model} declares no parameter with role 'pressure'")
+    columns = ["pressure"] + (["viscous"] if {"viscosity", "inverse_viscosity"} & set(role) else [])
+    columns += [ROLE_COLUMN[r] for r in ("bulk_ratio", "relaxation_time") if r in role and role[r] in free]
+    outer = [(n, *_outer_range(decl.PARAMETERS[n], n, rho_data_max)) for n in free if not decl.PARAMETERS[n].role]
+    values = {n: case_value(case, model, n) for n in parameters(model)}
+    return Form(model, decl, tuple(free), values, float(case["drive"]["gamma"]), role, columns, outer)
+
+
+def _outer_range(p, name: str, rho_data_max: float) -> tuple[float, float]:
+    """Search range of a profiled parameter: its declared fit_range (a pair, or a function of the
+    data's largest density), else its case range."""
+    rng = p.fit_range(rho_data_max) if callable(p.fit_range) else p.fit_range
+    lo, hi = rng or (p.lo or 0.0, p.hi)
+    return float(lo), float(hi)
+
+
+def _body_force(form: Form, terms: Terms) -> dict:
+    """ρ a_c(t) at every phase."""
+    a = np.array([body_force_of(form.decl, float(t), form.gamma) for t in terms.phase])
+    return {c: terms.rho * a[:, k][:, None, None] for k, c in enumerate(("x", "z"))}
+
+
+def _columns(form: Form, terms: Terms, values: dict) -> tuple[dict, dict]:
+    """Regressors per linear column and the target per component, at the given parameter values."""
+    unit = {**values, form.role["pressure"]: 1.0}
+    c2 = form.decl.eos(np.ascontiguousarray(terms.rho), form.decl.eos_parameters(unit))[1]
+    force = _body_force(form, terms)
+    bulk = form.role.get("bulk_ratio")
+    chi_fixed = values[bulk] if bulk is not None and "bulk" not in form.columns else 0.0
+    drive = None
+    if "relaxation_time" in form.role:
+        v0 = form.decl.relaxation_velocity(np.ascontiguousarray(terms.rho),
+                                           form.decl.relax_parameters(values, form.gamma))
+        drive = relaxation_drive(terms, v0)
+    cols, target = {}, {}
+    for c in ("x", "z"):
+        y = terms.acc[c] - force[c]
+        col = {"pressure": -c2 * terms.drho[c],
+               "viscous": terms.lap[c] + chi_fixed * terms.graddiv[c],
+               "bulk": terms.graddiv[c],
+               "relaxation": drive if c == "z" else np.zeros_like(terms.rho)}
+        if drive is not None and "relaxation" not in form.columns and c == "z":
+            y = y - drive / values[form.role["relaxation_time"]]
+        cols[c], target[c] = {k: col[k] for k in form.columns}, y
+    return cols, target
+
+
+def _system(terms: Terms, form: Form, outer: dict):
     """Design matrix A (rows: masked cells × phases × components), target y, per-row phase index."""
     m = terms.mask
-    cols, ys = [], []
-    if model == "A":
-        b = outer.get("b", fixed.get("b", 0.0))
-        gp = pressure_gradient(terms, b)
-        chi = fixed.get("chi", 0.0)
-        for c in ("x", "z"):
-            y = terms.acc[c] - (terms.rho * terms.forcing if c == "z" else 0.0)
-            visc = terms.lap[c] + (0.0 if "chi" in free else chi * terms.graddiv[c])
-            col = [-gp[c][m], visc[m]] + ([terms.graddiv[c][m]] if "chi" in free else [])
-            cols.append(np.stack(col, axis=1))
-            ys.append(y[m])
-    else:
-        rho_c = outer.get("rho_c", fixed.get("rho_c"))
-        beta = outer.get("beta", fixed.get("beta"))
-        relax = relaxation_drive(terms, rho_c, beta)
-        inv_tau = None if "tau" in free else 1.0 / fixed["tau"]
-        for c in ("x", "z"):
-            y = terms.acc[c].copy()
-            col = [-terms.drho[c][m], terms.lap[c][m]]
-            if c == "z":
-                if inv_tau is None:
-                    col.append(relax[m])
-                else:
-                    y = y - inv_tau * relax
-            elif inv_tau is None:
-                col.append(np.zeros(int(m.sum())))
-            cols.append(np.stack(col, axis=1))
-            ys.append(y[m])
-    A = np.concatenate(cols)
-    y = np.concatenate(ys)
+    cols, target = _columns(form, terms, form.values_at(outer))
+    A = np.concatenate([np.stack([cols[c][k][m] for k in form.columns], axis=1) for c in ("x", "z")])
+    y = np.concatenate([target[c][m] for c in ("x", "z")])
     ph = np.nonzero(m)[0]
     return A, y, np.concatenate([ph, ph])
 
@@ -107,71 +160,84 @@ def _solve(A, y, w, prior, noise=None):
     return theta, M, s, float(r @ r), float(yw @ yw), corrected
 
 
-def _noise_products(pd, terms, model, free, outer, fixed, noise, n_draw, seed):
+def _noise_products(pd, terms, form: Form, outer, noise, n_draw, seed):
     """Per-row E[E Eᵀ], E[E e] of the design rows and targets under the fields' noise (Monte Carlo)."""
-    A0, y0, _ = _system(terms, model, free, outer, fixed)
+    A0, y0, _ = _system(terms, form, outer)
     EE = np.zeros(A0.shape + (A0.shape[1],))
     Ee = np.zeros(A0.shape)
     rng = np.random.default_rng(seed)
     for _ in range(n_draw):
         t = momentum_terms(perturbed(pd, noise, rng), mask=terms.mask)
-        A, y, _ = _system(t, model, free, outer, fixed)
+        A, y, _ = _system(t, form, outer)
         E, e = A - A0, y - y0
         EE += E[:, :, None] * E[:, None, :]
         Ee += E * e[:, None]
     return EE / n_draw, Ee / n_draw
 
 
-def _physical(model, names, theta, outer, fixed):
-    d = dict(zip(names, theta))
-    out = {}
-    if model == "A":
-        out["T"] = d["T"]
-        out["R"] = 1.0 / d["inv_R"] if d["inv_R"] != 0 else np.inf
-        if "chiR" in d:
-            out["chi"] = d["chiR"] * out["R"]
-    else:
-        out["c0_sq"] = d["c0_sq"]
-        out["mu"] = d["mu"]
-        if "inv_tau" in d:
-            out["tau"] = 1.0 / d["inv_tau"] if d["inv_tau"] != 0 else np.inf
+def _inverse(x: float) -> float:
+    return 1.0 / x if x != 0 else math.inf
+
+
+def _physical(form: Form, theta, outer: dict) -> dict:
+    """Parameter values from the linear coefficients (by role) and the profiled parameters."""
+    d = dict(zip(form.columns, theta))
+    out = {form.role["pressure"]: d["pressure"]}
+    if "viscous" in d:
+        inverse = "inverse_viscosity" in form.role
+        out[form.param("viscous")] = _inverse(d["viscous"]) if inverse else d["viscous"]
+    if "bulk" in d:
+        out[form.role["bulk_ratio"]] = d["bulk"] / d["viscous"] if d["viscous"] else math.inf
+    if "relaxation" in d:
+        out[form.role["relaxation_time"]] = _inverse(d["relaxation"])
     out.update(outer)
     return out
 
 
-def _prior(model, names, case):
-    vals = {"T": case_value(case, "T"), "inv_R": 1 / case_value(case, "R"),
-            "chiR": case_value(case, "chi") / case_value(case, "R"), "c0_sq": case_value(case, "c0_sq"),
-            "mu": case_value(case, "mu"), "inv_tau": 1 / case_value(case, "tau")} if model == "A" else {
-            "c0_sq": case_value(case, "c0_sq"), "mu": case_value(case, "mu"), "inv_tau": 1 / case_value(case, "tau")}
-    return np.array([vals[n] for n in names])
+def _stderr(form: Form, theta, cov) -> dict:
+    """Standard errors of the parameters from the coefficients' covariance (delta method)."""
+    d = dict(zip(form.columns, theta))
+    se = dict(zip(form.columns, np.sqrt(np.clip(np.diag(cov), 0, None))))
+    out = {form.role["pressure"]: se["pressure"]}
+    if "viscous" in d:
+        inverse = "inverse_viscosity" in form.role
+        out[form.param("viscous")] = ((se["viscous"] / d["viscous"] ** 2 if d["viscous"] else math.inf)
+                                      if inverse else se["viscous"])
+    if "bulk" in d:
+        i, j = form.columns.index("bulk"), form.columns.index("viscous")
+        g = np.zeros(len(form.columns))
+        g[i], g[j] = 1 / d["viscous"], -d["bulk"] / d["viscous"] ** 2
+        out[form.role["bulk_ratio"]] = float(np.sqrt(max(g @ cov @ g, 0)))
+    if "relaxation" in d:
+        out[form.role["relaxation_time"]] = se["relaxation"] / d["relaxation"] ** 2 if d["relaxation"] else math.inf
+    return out
 
 
-def _outer_spec(model, free, rho_max):
-    if model == "A":
-        return [("b", 0.0, 0.95 / max(rho_max, 1e-9))] if "b" in free else []
-    spec = []
-    if "rho_c" in free:
-        spec.append(("rho_c", 0.05, 1.0))
-    if "beta" in free:
-        spec.append(("beta", 0.05, 1.0))
-    return spec
+def _prior(form: Form) -> np.ndarray:
+    """The coefficients at the case's parameter values (what the ridge pulls towards)."""
+    v, role = form.case_values, form.role
+    nu, chi = (float(x) for x in form.decl.viscosity(v))
+    prior = {"pressure": v[role["pressure"]], "viscous": nu, "bulk": nu * chi,
+             "relaxation": _inverse(v[role["relaxation_time"]]) if "relaxation_time" in role else 0.0}
+    return np.array([prior[c] for c in form.columns])
 
 
-def _fit_once(terms, model, free, fixed, prior, w_all, spec, x0, noise_at=None, cache=None):
+def _fit_once(terms, form: Form, prior, w_all, x0, noise_at=None, cache=None):
     """Best outer parameters (bounded) and the linear coefficients at them.
 
     noise_at(outer) → per-row noise products for the errors-in-variables correction, or None;
     `cache` (a dict) keeps design matrices between calls (the bootstrap re-uses them).
     """
     cache = {} if cache is None else cache
+    spec = form.outer
+
     def at(xo, noise=None):
         outer = {n: float(v) for (n, _, _), v in zip(spec, xo)}
         key = tuple(sorted(outer.items()))
         if key not in cache:
             if len(cache) > 64:
                 cache.clear()
-            cache[key] = _system(terms, model, free, outer, fixed)
+            cache[key] = _system(terms, form, outer)
         A, y, ph = cache[key]
         th, M, s, rss, tss, corr = _solve(A, y, w_all, prior, noise)
         return outer, th, M, s, rss, tss, A, y, corr
@@ -221,6 +287,59 @@ def pressure_density_fit(fs, floor: float) -> dict | None:
     return out
 
 
+def _row_weights(pd: PhaseData, terms: Terms, n_cells: int) -> tuple[np.ndarray, str]:
+    """1/σ of each row from the field error bars (floored), or uniform weights without them."""
+    sig = row_sigma(pd, terms)
+    if sig is None:
+        return np.ones(2 * n_cells), "uniform"
+    m = terms.mask
+    s = np.concatenate([sig["x"][m], sig["z"][m]])
+    floor = max(np.median(s[s > 0]) * 1e-2, 1e-300) if np.any(s > 0) else 1.0
+    return 1.0 / np.maximum(s, floor), "1/sigma from field error bars"
+
+
+def _bootstrap(terms, form: Form, prior, w, best, noise_best, n_boot: int, seed: int, systems: dict) -> dict:
+    """Standard deviation of each parameter over phase-bin resamples (outer parameters re-optimised)."""
+    rng = np.random.default_rng(seed)
+    m, nph = terms.mask, terms.phase.size
+    outer, values = best
+    boots = {n: [] for n in values}
+    xo_best = np.array([outer[n] for n, _, _ in form.outer])
+    for _ in range(n_boot):
+        counts = np.bincount(rng.integers(0, nph, nph), minlength=nph)
+        wb = w * np.sqrt(np.concatenate([counts[np.nonzero(m)[0]]] * 2))
+        r = _fit_once(terms, form, prior, wb, xo_best, (lambda _o: noise_best) if noise_best is not None else None,
+                      systems)
+        pb = _physical(form, r[1], r[0])
+        for n in boots:
+            boots[n].append(pb[n])
+    return {n: float(np.std(v, ddof=1)) for n, v in boots.items() if len(v) > 1}
+
+
+def _problems(form: Form, values, stderr, stderr_boot, A, w, M, ok_outer, noise_best, corrected) -> list[str]:
+    """Why the fit should not be trusted (empty: converged)."""
+    problems = []
+    if not ok_outer:
+        problems.append("outer minimisation over " + ",".join(n for n, _, _ in form.outer) + " did not converge")
+    for n, v in values.items():
+        declared = form.decl.PARAMETERS[n]
+        if not np.isfinite(v) or not declared.contains(v):
+            problems.append(f"{n} = {v:.4g} outside its declared range ({declared.range_text()})")
+        se = max(stderr.get(n, 0) or 0, stderr_boot.get(n, 0) or 0)
+        if np.isfinite(v) and v != 0 and se > abs(v):
+            problems.append(f"{n} not determined by the data (error {se:.3g} > |value|)")
+    colnorm = np.linalg.norm(A * w[:, None], axis=0)
+    for c, cn in zip(form.columns, colnorm):
+        if cn <= 1e-9 * colnorm.max():
+            problems.append(f"{form.param(c)} not determined: its term ({c}) vanishes in these fields")
+    if noise_best is not None and not corrected:
+        problems.append("field noise dominates a term; errors-in-variables correction not applicable")
+    cond = float(np.linalg.cond(M))
+    if cond > 1e10:
+        problems.append(f"normal matrix ill-conditioned (cond {cond:.2g})")
+    return problems
+
+
 def fit_equation(fs, case: dict, model: str, free: tuple[str, ...], *, n_boot: int = N_BOOT,
                  n_noise: int = N_NOISE, seed: int = 0) -> MethodResult:
     """Method 1 on a field file: values, covariance and bootstrap errors, misfit, wall time."""
@@ -228,98 +347,39 @@ def fit_equation(fs, case: dict, model: str, free: tuple[str, ...], *, n_boot: i
     pd: PhaseData = phase_data(fs, case)
     terms = momentum_terms(pd)
     n_cells = int(terms.mask.sum())
-    names = _linear_names(model, free)
     if n_cells < 4 * len(free):
         raise InputError(f"{fs.path}: only {n_cells} usable (interior, dense) cell-phases for the equation fit; "
                          f"need at least {4 * len(free)}")
-    fixed = {n: case_value(case, n) for n in ("chi", "b", "tau", "rho_c", "beta") if n not in free}
-    prior = _prior(model, names, case)
-    sig = row_sigma(pd, terms)
-    m = terms.mask
-    if sig is None:
-        w = np.ones(2 * n_cells)
-        weighting = "uniform"
-    else:
-        s = np.concatenate([sig["x"][m], sig["z"][m]])
-        floor = max(np.median(s[s > 0]) * 1e-2, 1e-300) if np.any(s > 0) else 1.0
-        w = 1.0 / np.maximum(s, floor)
-        weighting = "1/sigma from field error bars"
-    spec = _outer_spec(model, free, float(np.nanmax(pd.rho)))
-    x0 = np.array([case_value(case, n) for n, _, _ in spec])
-    nph = pd.phase.size
+    form = equation_form(case, model, tuple(free), float(np.nanmax(pd.rho)))
+    fixed = {n: v for n, v in form.case_values.items() if n not in free}
+    prior = _prior(form)
+    w, weighting = _row_weights(pd, terms, n_cells)
+    x0 = np.array([form.case_values[n] for n, _, _ in form.outer])
     noise = field_noise(pd)
     noise_at = None
     if noise is not None and n_noise > 0:
         def noise_at(outer):
-            return _noise_products(pd, terms, model, free, outer, fixed, noise, n_noise, seed + 1)
+            return _noise_products(pd, terms, form, outer, noise, n_noise, seed + 1)
     systems: dict = {}
-    full = _fit_once(terms, model, free, fixed, prior, w, spec, x0, noise_at, systems)
-    outer, th, M, sc, rss, tss, A, y, corrected, ok_outer, noise_best = full
-    dof = max(A.shape[0] - len(th) - len(spec), 1)
-    s2 = rss / dof
-    cov_u = s2 * np.linalg.inv(M)
-    cov = cov_u / np.outer(sc, sc)
-    values = _physical(model, names, th, outer, fixed)
-    # delta method to the physical parameters
-    se_lin = dict(zip(names, np.sqrt(np.clip(np.diag(cov), 0, None))))
-    stderr = {}
-    d = dict(zip(names, th))
-    if model == "A":
-        stderr["T"] = se_lin["T"]
-        stderr["R"] = se_lin["inv_R"] / d["inv_R"] ** 2 if d["inv_R"] else np.inf
-        if "chiR" in d:
-            i, j = names.index("chiR"), names.index("inv_R")
-            g = np.zeros(len(names))
-            g[i], g[j] = 1 / d["inv_R"], -d["chiR"] / d["inv_R"] ** 2
-            stderr["chi"] = float(np.sqrt(max(g @ cov @ g, 0)))
-    else:
-        stderr["c0_sq"], stderr["mu"] = se_lin["c0_sq"], se_lin["mu"]
-        if "inv_tau" in d:
-            stderr["tau"] = se_lin["inv_tau"] / d["inv_tau"] ** 2 if d["inv_tau"] else np.inf
-    # bootstrap over phase bins
-    rng = np.random.default_rng(seed)
-    boots = {n: [] for n in values}
-    xo_best = np.array([outer[n] for n, _, _ in spec])
-    for _ in range(n_boot):
-        pick = rng.integers(0, nph, nph)
-        counts = np.bincount(pick, minlength=nph)
-        wb = w * np.sqrt(np.concatenate([counts[np.nonzero(m)[0]]] * 2))
-        r = _fit_once(terms, model, free, fixed, prior, wb, spec, xo_best,
-                      (lambda _o: noise_best) if noise_best is not None else None, systems)
-        pb = _physical(model, names, r[1], r[0], fixed)
-        for n in boots:
-            boots[n].append(pb[n])
-    stderr_boot = {n: float(np.std(v, ddof=1)) for n, v in boots.items() if len(v) > 1}
-    for n, _, _ in spec:
+    outer, th, M, sc, rss, tss, A, y, corrected, ok_outer, noise_best = _fit_once(
+        terms, form, prior, w, x0, noise_at, systems)
+    s2 = rss / max(A.shape[0] - len(th) - len(form.outer), 1)
+    cov = s2 * np.linalg.inv(M) / np.outer(sc, sc)
+    values = _physical(form, th, outer)
+    stderr = _stderr(form, th, cov)
+    stderr_boot = _bootstrap(terms, form, prior, w, (outer, values), noise_best, n_boot, seed, systems)
+    for n, _, _ in form.outer:
         stderr.setdefault(n, stderr_boot.get(n, np.nan))
-    problems = []
-    if not ok_outer:
-        problems.append("outer minimisation over " + ",".join(n for n, _, _ in spec) + " did not converge")
-    for n, v in values.items():
-        if not np.isfinite(v) or v <= 0 and n not in ("chi", "b"):
-            problems.append(f"{n} = {v:.4g} outside its physical range")
-        se = max(stderr.get(n, 0) or 0, stderr_boot.get(n, 0) or 0)
-        if np.isfinite(v) and v != 0 and se > abs(v):
-            problems.append(f"{n} not determined by the data (error {se:.3g} > |value|)")
-    colnorm = np.linalg.norm(A * w[:, None], axis=0)
-    for n, cn in zip(names, colnorm):
-        if cn <= 1e-9 * colnorm.max():
-            problems.append(f"{n} not determined: its term vanishes in these fields")
-    if noise_best is not None and not corrected:
-        problems.append("field noise dominates a term; errors-in-variables correction not applicable")
-    cond = float(np.linalg.cond(M))
-    if cond > 1e10:
-        problems.append(f"normal matrix ill-conditioned (cond {cond:.2g})")
-    converged = not problems
+    problems = _problems(form, values, stderr, stderr_boot, A, w, M, ok_outer, noise_best, corrected)
     return MethodResult(
         method="equation", model=model, values={n: float(v) for n, v in values.items()},
         stderr={n: float(v) for n, v in stderr.items()}, stderr_bootstrap=stderr_boot,
         fixed=fixed, misfit=float(np.sqrt(rss / tss)) if tss > 0 else float("nan"),
         misfit_definition="relative weighted residual of the momentum equations, ||W(A theta - y)|| / ||W y||",
-        n_data=int(A.shape[0]), wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0, converged=converged,
-        message="; ".join(problems) or "ok",
-        extra={"weighting": weighting, "cond": cond, "n_boot": n_boot, "n_phase_bins": int(nph),
-               "chi2_per_dof": float(s2) if weighting != "uniform" else None,
+        n_data=int(A.shape[0]), wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
+        converged=not problems, message="; ".join(problems) or "ok",
+        extra={"weighting": weighting, "cond": float(np.linalg.cond(M)), "n_boot": n_boot,
+               "n_phase_bins": int(pd.phase.size), "chi2_per_dof": float(s2) if weighting != "uniform" else None,
                "bootstrap": "phase bins resampled with replacement",
-               "pressure_density": pressure_density_fit(fs, pd.floor) if model == "A" else None,
+               "pressure_density": pressure_density_fit(fs, pd.floor),
                "noise_correction": bool(corrected), "noise_draws": int(n_noise) if noise_best is not None else 0})

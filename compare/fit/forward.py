@@ -25,7 +25,9 @@ from scipy import optimize
 from granconv.errors import InputError, SolverBlowUp
 from granconv.fields import Grid, velocity
 
-from compare.fit.common import MethodResult, case_value, with_params
+from continuum.models import declaration
+
+from compare.fit.common import MethodResult, case_value, parameters, with_params
 from compare.comparison.regrid import fourier_phase_interp, regrid
 
 SIGMA_FLOOR = 1e-3
@@ -102,93 +104,80 @@ def model_on_data(sol, data: _Data) -> dict:
     return out
 
 
-def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, *,
-                forward: Callable | None = None, grid_note: str = "", max_nfev: int = 40,
-                n_boot: int = N_BOOT, seed: int = 0, xtol: float = 1e-8, progress=None,
-                fallback: dict | None = None) -> MethodResult:
-    """Method 2 on a field file, starting from `start` (method 1's values); see the module text.
+class _Residual:
+    """r(x) for log-parameters x: (model − data)/σ block by block; counts solver calls and failures."""
 
-    `fallback` (e.g. the case's values) is the start used instead when the solver fails at `start`.
-    """
-    t0, c0 = time.perf_counter(), time.process_time()
-    if not fs.has("phase", "rho"):
-        raise InputError(f"{fs.path}: no phase/rho; the forward fit needs phase-resolved fields")
-    data = _Data(fs, case)
-    if forward is None:
-        forward = default_forward(model)
-    names = list(free)
-    x0 = []
-    for n in names:
-        v = start.get(n, case_value(case, n))
-        if not (np.isfinite(v) and v > 0):
-            v = case_value(case, n)
-        x0.append(np.log(v))
-    x0 = np.array(x0)
+    def __init__(self, data: _Data, case: dict, model: str, names: list, forward: Callable, progress=None):
+        self.data, self.case, self.model, self.names = data, case, model, names
+        self.forward, self.progress = forward, progress
+        self.keys = list(data.blocks)
+        self.calls, self.blowups, self.last_error = 0, 0, ""
+        self.best = (np.inf, None)
+        self.r_bad = np.full(data.n, 1e6)
+
+    def __call__(self, x):
+        self.calls += 1
+        params = {n: float(np.exp(v)) for n, v in zip(self.names, x)}
+        try:
+            r = self._evaluate(params)
+        except (SolverBlowUp, InputError) as e:
+            self.blowups += 1
+            self.last_error = str(e)
+            r = self.r_bad
+        c = float(r @ r)
+        if c < self.best[0]:
+            self.best = (c, np.array(x, float))
+        if self.progress:
+            self.progress(self.calls, params, c)
+        return r
+
+    def _evaluate(self, params: dict) -> np.ndarray:
+        mod = model_on_data(self.forward(with_params(self.case, self.model, params)), self.data)
+        parts = []
+        for k in self.keys:
+            m, d, s, nph = self.data.blocks[k]
+            parts.append((mod[k][m] - d) / s / np.sqrt(nph))
+        r = np.concatenate(parts)
+        if not np.all(np.isfinite(r)):
+            raise SolverBlowUp("non-finite solution fields")
+        return r
+
+
+def _log_bounds(model: str, names: list) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the log-parameters: the declared upper end of a fixed fit_range, else none."""
+    decl_params = declaration(model).PARAMETERS
     lo = np.full(len(names), -np.inf)
     hi = np.full(len(names), np.inf)
     for i, n in enumerate(names):
-        if n in ("rho_c", "beta"):
-            hi[i] = 0.0  # ≤ 1
-    x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-    fixed = {n: case_value(case, n) for n in ("T", "R", "chi", "b", "c0_sq", "mu", "tau", "rho_c", "beta")
-             if n not in free and ((model == "A") == (n in ("T", "R", "chi", "b")))}
-    calls = {"n": 0, "blowups": 0, "best": (np.inf, x0.copy())}
-    keys = list(data.blocks)
-    r_bad = None
+        rng = decl_params[n].fit_range
+        if isinstance(rng, tuple):
+            hi[i] = np.log(rng[1])
+    return lo, hi
 
-    def resid(x):
-        nonlocal r_bad
-        calls["n"] += 1
-        params = {n: float(np.exp(v)) for n, v in zip(names, x)}
-        try:
-            sol = forward(with_params(case, params))
-            mod = model_on_data(sol, data)
-            parts = []
-            for k in keys:
-                m, d, s, nph = data.blocks[k]
-                parts.append((mod[k][m] - d) / s / np.sqrt(nph))
-            r = np.concatenate(parts)
-            if not np.all(np.isfinite(r)):
-                raise SolverBlowUp("non-finite solution fields")
-        except (SolverBlowUp, InputError) as e:
-            calls["blowups"] += 1
-            calls["last_error"] = str(e)
-            if r_bad is None:
-                r_bad = np.full(data.n, 1e6)
-            r = r_bad
-        c = float(r @ r)
-        if c < calls["best"][0]:
-            calls["best"] = (c, np.array(x, float))
-        if progress:
-            progress(calls["n"], params, c)
-        return r
 
-    started_from = "start"
+def _start(resid: _Residual, case, model, start: dict, fallback, bounds) -> tuple[np.ndarray, str]:
+    """The log-parameters to start from: `start` (non-positive values replaced by the case's), or
+    `fallback` when the solver fails there; InputError when it fails at both."""
+    lo, hi = bounds
+    x0 = []
+    for n in resid.names:
+        v = start.get(n, case_value(case, model, n))
+        x0.append(np.log(v if np.isfinite(v) and v > 0 else case_value(case, model, n)))
+    x0 = np.clip(np.array(x0), lo + 1e-9, hi - 1e-9)
     resid(x0)
-    if calls["blowups"] and fallback is not None:  # the solver fails at the start: restart from the case values
-        x0 = np.clip(np.array([np.log(fallback[n]) for n in names]), lo + 1e-9, hi - 1e-9)
-        started_from = "fallback (solver failed at the start values)"
-        n_fail = calls["blowups"]
+    if not resid.blowups:
+        return x0, "start"
+    if fallback is not None:  # the solver fails at the start: restart from the case values
+        x0 = np.clip(np.array([np.log(fallback[n]) for n in resid.names]), lo + 1e-9, hi - 1e-9)
+        n_fail = resid.blowups
         resid(x0)
-        if calls["blowups"] > n_fail:
-            raise InputError(f"forward fit: the solver cannot run this case ({calls['last_error']})")
-    elif calls["blowups"]:
-        raise InputError(f"forward fit: the solver cannot run this case ({calls['last_error']})")
-    res = optimize.least_squares(resid, x0, bounds=(lo, hi), method="trf", diff_step=1e-4, x_scale=1.0,
-                                 xtol=xtol, ftol=1e-10, gtol=1e-10, max_nfev=max_nfev)
-    x = res.x if float(res.fun @ res.fun) <= calls["best"][0] * (1 + 1e-12) else calls["best"][1]
-    r = res.fun
-    J = res.jac
-    p = len(names)
-    dof = max(r.size - p, 1)
-    s2 = float(r @ r) / dof
-    try:
-        cov_x = s2 * np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov_x = np.full((p, p), np.nan)
-    values = {n: float(np.exp(v)) for n, v in zip(names, x)}
-    stderr = {n: float(values[n] * np.sqrt(max(cov_x[i, i], 0))) for i, n in enumerate(names)}
-    # bootstrap over phase bins, linearised about the optimum: reweight each phase bin's rows
+        if resid.blowups == n_fail:
+            return x0, "fallback (solver failed at the start values)"
+    raise InputError(f"forward fit: the solver cannot run this case ({resid.last_error})")
+
+
+def _bootstrap(data: _Data, keys, J, r, x, n_boot: int, seed: int) -> np.ndarray:
+    """Parameters of phase-bin resamples, linearised about the optimum: each bin's rows reweighted."""
     rng = np.random.default_rng(seed)
     nph = data.phase.size
     bin_of = []
@@ -206,26 +195,68 @@ def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, 
         except np.linalg.LinAlgError:
             continue
         boots.append(np.exp(x + dx))
-    boots = np.array(boots)
-    stderr_boot = {n: float(np.std(boots[:, i], ddof=1)) for i, n in enumerate(names)} if len(boots) > 1 else {}
+    return np.array(boots)
+
+
+def _covariance_stderr(names, x, r, J) -> dict:
+    """Standard errors from s²(JᵀJ)⁻¹ (s² the residual variance), mapped from log-parameters."""
+    p = len(names)
+    s2 = float(r @ r) / max(r.size - p, 1)
+    try:
+        cov_x = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov_x = np.full((p, p), np.nan)
+    return {n: float(np.exp(x[i]) * np.sqrt(max(cov_x[i, i], 0))) for i, n in enumerate(names)}
+
+
+def _problems(res, resid: _Residual, values: dict, stderr: dict) -> list[str]:
     problems = []
     if not res.success or res.status <= 0:
         problems.append(f"least_squares did not converge ({res.message})")
-    if calls["blowups"]:
-        problems.append(f"{calls['blowups']} solver runs failed during the search")
-    for n in names:
+    if resid.blowups:
+        problems.append(f"{resid.blowups} solver runs failed during the search")
+    for n, v in values.items():
         se = stderr.get(n, np.nan)
-        if not np.isfinite(se) or se > values[n]:
+        if not np.isfinite(se) or se > v:
             problems.append(f"{n} not determined by the data (error {se:.3g} > value)")
+    return problems
+
+
+def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, *,
+                forward: Callable | None = None, grid_note: str = "", max_nfev: int = 40,
+                n_boot: int = N_BOOT, seed: int = 0, xtol: float = 1e-8, progress=None,
+                fallback: dict | None = None) -> MethodResult:
+    """Method 2 on a field file, starting from `start` (method 1's values); see the module text.
+
+    `fallback` (e.g. the case's values) is the start used instead when the solver fails at `start`.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    if not fs.has("phase", "rho"):
+        raise InputError(f"{fs.path}: no phase/rho; the forward fit needs phase-resolved fields")
+    data = _Data(fs, case)
+    names = list(free)
+    resid = _Residual(data, case, model, names, forward or default_forward(model), progress)
+    bounds = _log_bounds(model, names)
+    x0, started_from = _start(resid, case, model, start, fallback, bounds)
+    res = optimize.least_squares(resid, x0, bounds=bounds, method="trf", diff_step=1e-4, x_scale=1.0,
+                                 xtol=xtol, ftol=1e-10, gtol=1e-10, max_nfev=max_nfev)
+    x = res.x if float(res.fun @ res.fun) <= resid.best[0] * (1 + 1e-12) else resid.best[1]
+    r, J = res.fun, res.jac
+    values = {n: float(np.exp(v)) for n, v in zip(names, x)}
+    stderr = _covariance_stderr(names, x, r, J)
+    boots = _bootstrap(data, resid.keys, J, r, x, n_boot, seed)
+    stderr_boot = {n: float(np.std(boots[:, i], ddof=1)) for i, n in enumerate(names)} if len(boots) > 1 else {}
+    problems = _problems(res, resid, values, stderr)
     cost = float(r @ r)
     return MethodResult(
-        method="forward", model=model, values=values, stderr=stderr, stderr_bootstrap=stderr_boot, fixed=fixed,
+        method="forward", model=model, values=values, stderr=stderr, stderr_bootstrap=stderr_boot,
+        fixed={n: case_value(case, model, n) for n in parameters(model) if n not in free},
         misfit=float(np.sqrt(cost / r.size)),
         misfit_definition="rms of (model - data)/sigma over the residual blocks (phase blocks / sqrt(n_phase))",
-        n_data=int(r.size), wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0, converged=not problems,
-        message="; ".join(problems) or "ok",
-        extra={"solver_calls": calls["n"], "nfev": int(res.nfev), "njev": int(res.njev or 0),
+        n_data=int(r.size), wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
+        converged=not problems, message="; ".join(problems) or "ok",
+        extra={"solver_calls": resid.calls, "nfev": int(res.nfev), "njev": int(res.njev or 0),
                "status": int(res.status), "start": {n: float(np.exp(v)) for n, v in zip(names, x0)},
                "started_from": started_from,
-               "grid": grid_note, "blocks": ["/".join(k) for k in keys], "n_boot": int(len(boots)),
+               "grid": grid_note, "blocks": ["/".join(k) for k in resid.keys], "n_boot": int(len(boots)),
                "bootstrap": "phase bins resampled, linearised about the optimum"})

@@ -1,11 +1,12 @@
-"""Every term of the model momentum equations, evaluated on phase-resolved fields.
+"""Every term of the models' momentum equation, evaluated on phase-resolved fields.
 
-Multiplied through by ρ (so nothing is divided by a small density):
+Multiplied through by ρ (so nothing is divided by a small density), the template every
+model declaration (continuum.models) fills:
 
-    ρ(∂t v + v·∇v) − ρ f(t) ẑ = −T ∇Π_b(ρ) + (ρ/R)[∇²v + χ ∇(∇·v)]             (model A)
-    ρ(∂t v + v·∇v)           = −c0² ∇ρ + ρ μ ∇²v + ẑ ρ (V(ρ,t) − v_z)/τ           (model B)
+    ρ(∂t v + v·∇v) − ρ a(t) = −∇P(ρ) + ρν[∇²v + χ ∇(∇·v)] + ẑ ρ (V(ρ,t) − v_z)/τ
 
-with f(t) = Γ sin t − 1, Π_b = ρ/(1 − bρ) and V = (ρc − ρ)^β θ(ρc − ρ)(−1 + Γ sin t).
+with a(t) the model's body force (model A: ẑ(Γ sin t − 1)), P its pressure law and, for a
+model with relaxation (model B), V = V0(ρ)(−1 + Γ sin t).
 The phase axis (ωt mod 2π, uniform bins of one period) gives ∂t spectrally; space
 derivatives are second-order central differences, so only interior cells (not the
 wall ring, whose one-sided differences would need the solver's ghost cells) with
@@ -126,15 +127,8 @@ def momentum_terms(pd: PhaseData, mask: np.ndarray | None = None) -> Terms:
     return Terms(mask, acc, forcing, drho, lap, gd, rho, vz, pd.phase, pd.gamma, g)
 
 
-def pressure_gradient(terms: Terms, b: float) -> dict:
-    """∇Π_b(ρ) = ∇ρ / (1 − bρ)² per component (Π_b = ρ/(1 − bρ))."""
-    f = 1.0 / (1.0 - b * terms.rho) ** 2
-    return {c: terms.drho[c] * f for c in ("x", "z")}
-
-
-def relaxation_drive(terms: Terms, rho_c: float, beta: float) -> np.ndarray:
-    """ρ (V(ρ,t) − v_z) of model B, V = (ρc − ρ)^β θ(ρc − ρ) (−1 + Γ sin t)."""
-    v0 = np.where(terms.rho < rho_c, np.clip(rho_c - terms.rho, 0, None) ** beta, 0.0)
+def relaxation_drive(terms: Terms, v0: np.ndarray) -> np.ndarray:
+    """ρ (V(ρ,t) − v_z) with V = V0(ρ)(−1 + Γ sin t), V0 the model's relaxation velocity at each cell."""
     return terms.rho * (v0 * terms.forcing - terms.vz)
 
 

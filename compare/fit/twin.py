@@ -21,6 +21,8 @@ from granconv.artifacts import atomic_h5, write_json_atomic
 from granconv.case import case_config, validate
 from granconv.fields import read_fields, write_grid, write_var
 
+from continuum.models import case_keys
+
 from compare.fit.constitutive import fit_constitutive, model_stress
 from compare.fit.equation import fit_equation
 from compare.fit.forward import default_forward, fit_forward
@@ -36,9 +38,10 @@ def bench_case(model: str, n: int, truth: dict, gamma=1.2, L=4.0, cycles=4) -> d
            "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
                          "average_cycles": 2, "converge": "off"},
            "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
+    keys = case_keys(model)
     for k, v in truth.items():
-        sec = "continuum" if k in ("T", "R", "chi", "b") else "model_b"
-        raw[sec][k] = v
+        sec, key = keys[k].split(".")
+        raw.setdefault(sec, {})[key] = v
     return validate(raw)
 
 

@@ -16,10 +16,10 @@ import numpy as np
 
 from granconv import code_version
 from granconv.artifacts import atomic_path
-from granconv.case import MODEL_PARAMETERS
 from granconv.fields import stream_function
 
 from continuum.fitted import MIN_VARIANCE_EXPLAINED, read_fit, variance_explained
+from continuum.models import declarations
 
 from compare.report import plots
 from compare.report.inputs import Case, bench_rows, read_stability
@@ -68,7 +68,8 @@ def solution_info(sol, model: str) -> dict:
     fit_vals = _json_attr(a, "fit_values", {})
     source = str(a.get("parameter_source", "case (not recorded)"))
     shown = []
-    for name in MODEL_PARAMETERS.get(model, {}):
+    decl = declarations().get(model)  # a model whose file is not on this machine: no parameter list
+    for name in (decl.PARAMETERS if decl is not None else ()):
         if name in params:
             err = (fit_vals.get(name) or {}).get("stderr") if source == "fit" else None
             shown.append(f"{name} = {_value_err(params[name], err)}")
@@ -105,19 +106,26 @@ def case_facts(c: Case) -> str:
             f"DEM {run['cycles']} cycles after {run['transient_cycles']} transient, {seed_text}.")
 
 
+def report_models(cases: list[Case]) -> list[str]:
+    """Every model compared in any of the cases, in name order (the overview's columns)."""
+    return sorted({m for c in cases for m in c.models})
+
+
 def overview_rows(cases: list[Case], infos: dict) -> list[dict]:
     rows = []
+    names = report_models(cases)
     for c in cases:
         r = c.cmp
         models = []
-        for m in ("A", "B"):
+        for m in names:
             if m in r["matches"]:
                 models.append({"rolls": _nroll(r["rolls"][m]), "verdict": r["matches"][m]["verdict"],
                                "info": infos[c.name][m]})
             else:
                 models.append(None)
         rows.append({"name": c.name, "gamma": fmt(r["gamma"]), "aspect": fmt(r["derived"]["aspect_ratio_bed"]),
-                     "dem_rolls": _nroll(r["rolls"]["dem"]), "models": models, "best": r["best_model"] or "neither"})
+                     "dem_rolls": _nroll(r["rolls"]["dem"]), "models": models, "model_names": names,
+                     "best": r["best_model"] or "neither"})
     return rows
 
 
@@ -243,7 +251,7 @@ def summary_text(overview: list[dict]) -> str:
     for r in overview:
         lines.append(f"{r['name']}: Γ = {r['gamma']}, h_bed/W = {r['aspect']}, DEM rolls {r['dem_rolls']}, "
                      f"best model: {r['best']}")
-        for m, cell in zip(("A", "B"), r["models"]):
+        for m, cell in zip(r["model_names"], r["models"]):
             if cell is None:
                 continue
             i = cell["info"]
@@ -269,7 +277,8 @@ def build_report(dirs: list[Path], out: Path, docs: Path) -> Path:
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     overview = overview_rows(cases, infos)
     page = render({
-        "title": "Granular convection: DEM versus continuum models A and B",
+        "title": "Granular convection: DEM versus continuum models " + " and ".join(report_models(cases)),
+        "model_names": report_models(cases),
         "subtitle": f"{len(cases)} case(s): " + ", ".join(c.name for c in cases) + f" · generated {now}",
         "overview": overview, "cases": sections,
         "aspect_fig": data_uri(figs["rolls_vs_aspect"]), "fits": fits_section(cases, figs),

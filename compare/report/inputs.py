@@ -58,7 +58,7 @@ class Case:
                 raise InputError(f"{cj}: made from another solution_{m}.h5; allowed: rerun granconv compare {d}")
             self.sols[m] = s
         self.fits = {}
-        for m in ("A", "B"):
+        for m in self.models:
             p = d / f"fit_{m}.json"
             if p.exists():
                 try:

@@ -18,7 +18,23 @@ STYLE = {
     "axes.spines.top": False, "axes.spines.right": False, "font.family": "DejaVu Sans",
 }
 SOURCE_COLOR = {"dem": "#222222", "A": "#1f77b4", "B": "#d62728"}
-SOURCE_LABEL = {"dem": "DEM", "A": "model A", "B": "model B"}
+MORE_COLORS = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2")  # further models, by name order
+
+
+class _ModelLabels(dict):
+    """DEM, then "model <name>" for any model name."""
+
+    def __missing__(self, key):
+        return f"model {key}"
+
+
+class _ModelColors(dict):
+    def __missing__(self, key):
+        return MORE_COLORS[sum(map(ord, str(key))) % len(MORE_COLORS)]
+
+
+SOURCE_COLOR = _ModelColors(SOURCE_COLOR)
+SOURCE_LABEL = _ModelLabels({"dem": "DEM"})
 SENSE_COLOR = {"ccw": "#ff7f0e", "cw": "#17becf"}
 
 

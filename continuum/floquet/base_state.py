@@ -34,6 +34,11 @@ from numba import njit
 
 from granconv.errors import InputError, SolverBlowUp
 
+from continuum.floquet.tangent import tangent_period_q0
+from continuum.fv.kernels_numba import kernel_eos
+from continuum.models import declaration
+from continuum.models.base import body_force_of, checked_values
+
 TWO_PI = 2.0 * math.pi
 RK4_IMAG_LIMIT = 2.0      # |lambda dt| we allow on the imaginary axis (RK4 is stable to 2.83)
 RK4_REAL_LIMIT = 2.0      # |lambda dt| on the negative real axis (RK4 is stable to 2.78)
@@ -44,62 +49,102 @@ MIN_NZ = 16
 
 
 @dataclass(frozen=True)
-class ModelA:
-    """Parameters of model A for the 1D base state / stability problem (paper units)."""
-    T: float = 10.0
-    R: float = 10.0
+class Column:
+    """The 1D bouncing problem: a model (by name; its declaration gives the EOS, viscosity and the
+    parameters' defaults and ranges), parameter values, the drive Γ, the lid height H, the mean density."""
+    model: str = "A"
+    params: tuple = ()          # (name, value) pairs; parameters not given take their declared defaults
     gamma: float = 1.2
     H: float = 10.0
-    chi: float = 0.0
-    b: float = 0.0
     mean_density: float = 0.5
 
-    def check(self) -> "ModelA":
-        if not (self.T > 0 and math.isfinite(self.T)):
-            raise InputError(f"stability: T = {self.T!r} is invalid; allowed: T > 0")
-        if not (self.R > 0 and math.isfinite(self.R)):
-            raise InputError(f"stability: R = {self.R!r} is invalid; allowed: R > 0")
+    @classmethod
+    def of(cls, model: str = "A", *, gamma: float = 1.2, H: float = 10.0, mean_density: float = 0.5,
+           **params) -> "Column":
+        return cls(model, tuple(sorted((k, float(v)) for k, v in params.items())), float(gamma), float(H),
+                   float(mean_density))
+
+    @property
+    def decl(self):
+        return declaration(self.model)
+
+    @property
+    def values(self) -> dict:
+        given = dict(self.params)
+        unknown = set(given) - set(self.decl.PARAMETERS)
+        if unknown:
+            raise InputError(f"stability: {sorted(unknown)[0]!r} is not a parameter of model {self.model}; "
+                             f"allowed: {', '.join(self.decl.PARAMETERS)}")
+        return {n: given.get(n, f.default) for n, f in self.decl.PARAMETERS.items()}
+
+    def __getattr__(self, name):  # parameter values as attributes: m.T, m.R
+        if name.startswith("_") or name in ("model", "params"):
+            raise AttributeError(name)
+        values = self.values
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    @property
+    def eos(self):
+        """The model's numba pressure law, with the stable identity that lets the kernels' disk cache hit."""
+        return kernel_eos(self.decl.eos)
+
+    @property
+    def eos_params(self) -> np.ndarray:
+        return np.asarray(self.decl.eos_parameters(self.values), dtype=np.float64)
+
+    @property
+    def nu(self) -> float:
+        return float(self.decl.viscosity(self.values)[0])
+
+    @property
+    def chi(self) -> float:
+        return float(self.decl.viscosity(self.values)[1])
+
+    @property
+    def rho_max(self) -> float:
+        return float(self.decl.rho_max(self.values)) if hasattr(self.decl, "rho_max") else math.inf
+
+    def c2(self, rho):
+        """Sound speed squared c² = dP/dρ of the model's pressure law."""
+        return self.decl.eos(rho, self.eos_params)[1]
+
+    def check(self) -> "Column":
+        """Parameters inside their declared ranges, a bouncing-column model, a sensible column."""
+        decl = self.decl
+        checked_values(decl, self.values)
+        if hasattr(decl, "relax") or not _bounces(decl):
+            raise InputError(f"stability: model = {self.model!r} is invalid; allowed: a model without relaxation "
+                             "whose body force is the vibration Γ sin t − 1 (model A)")
         if not (self.gamma >= 0 and math.isfinite(self.gamma)):
             raise InputError(f"stability: gamma = {self.gamma!r} is invalid; allowed: gamma >= 0")
         if not (self.H > 0 and math.isfinite(self.H)):
             raise InputError(f"stability: height = {self.H!r} is invalid; allowed: height > 0")
-        if not (self.chi >= 0):
-            raise InputError(f"stability: chi = {self.chi!r} is invalid; allowed: chi >= 0")
-        if not (self.b >= 0):
-            raise InputError(f"stability: b = {self.b!r} is invalid; allowed: b >= 0")
         if not (0 < self.mean_density < 1):
             raise InputError(f"stability: mean_density = {self.mean_density!r} is invalid; allowed: 0 < mean_density < 1")
-        if self.b * self.mean_density >= 1:
-            raise InputError(f"stability: b * mean_density = {self.b * self.mean_density:.4g} is invalid; "
-                             "allowed: b * mean_density < 1")
+        check_case = getattr(decl, "check_case", None)
+        if check_case is not None:
+            check_case(self.values, {"derived": {"mean_density": self.mean_density}})
         return self
 
-    @property
-    def nu(self) -> float:
-        return 1.0 / self.R
+    def with_(self, **kw) -> "Column":
+        values = {**dict(self.params), **{k: v for k, v in kw.items() if k not in ("gamma", "H", "mean_density")}}
+        return Column.of(self.model, gamma=kw.get("gamma", self.gamma), H=kw.get("H", self.H),
+                         mean_density=kw.get("mean_density", self.mean_density), **values)
 
-    def with_(self, **kw) -> "ModelA":
-        d = asdict(self)
-        d.update(kw)
-        return ModelA(**d)
+
+def _bounces(decl) -> bool:
+    """Is the model's body force the vibration of the bouncing column, (0, Γ sin t − 1)?"""
+    return all(np.allclose(body_force_of(decl, t, 1.3), (0.0, 1.3 * math.sin(t) - 1.0), rtol=0, atol=1e-14)
+               for t in (0.0, 0.7, 2.0))
 
 
 # ----------------------------------------------------------------------------------------------
-# numba kernels
-
-@njit(cache=True, inline="always")
-def _p(r, T, b):
-    return T * r / (1.0 - b * r)
-
-
-@njit(cache=True, inline="always")
-def _dp(r, T, b):
-    s = 1.0 - b * r
-    return T / (s * s)
-
+# numba kernels (the pressure law is the model's own numba `eos(rho, params)`, passed in)
 
 @njit(cache=True)
-def base_rhs(rho, w, t, dz, T, b, nu, chi, gamma, drho, dw):
+def base_rhs(rho, w, t, dz, eos, p, nu, chi, gamma, drho, dw):
     """Semi-discrete RHS of the 1D model (see module doc). w has nz+1 faces, w[0] = w[nz] = 0."""
     n = rho.shape[0]
     g = gamma * math.sin(t) - 1.0
@@ -115,14 +160,14 @@ def base_rhs(rho, w, t, dz, T, b, nu, chi, gamma, drho, dw):
     dw[n] = 0.0
     for j in range(1, n):
         rb = 0.5 * (rho[j - 1] + rho[j])
-        dP = _p(rho[j], T, b) - _p(rho[j - 1], T, b)
+        dP = eos(rho[j], p)[0] - eos(rho[j - 1], p)[0]
         adv = (w[j + 1] * w[j + 1] - w[j - 1] * w[j - 1]) * 0.25 * inv
         dw[j] = g - dP * inv / rb - adv + nuv * (w[j + 1] - 2.0 * w[j] + w[j - 1])
 
 
 @njit(cache=True)
-def _check_state(rho, w, b, T, dz, dt, nu, chi):
-    """Return (code, index, cfl): code 0 ok, 1 nan, 2 rho<=0, 3 b*rho>=1, 4 acoustic CFL broken."""
+def _check_state(rho, w, eos, p, rmax, dz, dt):
+    """Return (code, index, cfl): code 0 ok, 1 nan, 2 rho<=0, 3 rho>=rho_max, 4 acoustic CFL broken."""
     n = rho.shape[0]
     cmax = 0.0
     for i in range(n):
@@ -131,9 +176,9 @@ def _check_state(rho, w, b, T, dz, dt, nu, chi):
             return 1, i, 0.0
         if r <= 0.0:
             return 2, i, 0.0
-        if b * r >= 1.0:
+        if r >= rmax:
             return 3, i, 0.0
-        c = math.sqrt(_dp(r, T, b))
+        c = math.sqrt(eos(r, p)[1])
         wa = 0.5 * (abs(w[i]) + abs(w[i + 1]))
         if not (wa == wa):
             return 1, i, 0.0
@@ -146,7 +191,7 @@ def _check_state(rho, w, b, T, dz, dt, nu, chi):
 
 
 @njit(cache=True)
-def rk4_periods(rho, w, t0, dt, nsteps, dz, T, b, nu, chi, gamma, stages, store):
+def rk4_periods(rho, w, t0, dt, nsteps, dz, eos, p, rmax, nu, chi, gamma, stages, store):
     """Advance (rho, w) by nsteps RK4 steps in place from t0. If store, stages[k, s, :] gets the
     stage state (rho then w) of step k, stage s (what the tangent-linear integration needs).
     Returns (code, step, index, max_cfl)."""
@@ -157,34 +202,34 @@ def rk4_periods(rho, w, t0, dt, nsteps, dz, T, b, nu, chi, gamma, stages, store)
     maxcfl = 0.0
     for k in range(nsteps):
         t = t0 + k * dt
-        code, idx, cfl = _check_state(rho, w, b, T, dz, dt, nu, chi)
+        code, idx, cfl = _check_state(rho, w, eos, p, rmax, dz, dt)
         if code != 0:
             return code, k, idx, cfl
         if cfl > maxcfl:
             maxcfl = cfl
         if store:
             stages[k, 0, :n] = rho; stages[k, 0, n:] = w
-        base_rhs(rho, w, t, dz, T, b, nu, chi, gamma, k1r, k1w)
+        base_rhs(rho, w, t, dz, eos, p, nu, chi, gamma, k1r, k1w)
         for i in range(n): yr[i] = rho[i] + 0.5 * dt * k1r[i]
         for i in range(n + 1): yw[i] = w[i] + 0.5 * dt * k1w[i]
         if store:
             stages[k, 1, :n] = yr; stages[k, 1, n:] = yw
-        base_rhs(yr, yw, t + 0.5 * dt, dz, T, b, nu, chi, gamma, k2r, k2w)
+        base_rhs(yr, yw, t + 0.5 * dt, dz, eos, p, nu, chi, gamma, k2r, k2w)
         for i in range(n): yr[i] = rho[i] + 0.5 * dt * k2r[i]
         for i in range(n + 1): yw[i] = w[i] + 0.5 * dt * k2w[i]
         if store:
             stages[k, 2, :n] = yr; stages[k, 2, n:] = yw
-        base_rhs(yr, yw, t + 0.5 * dt, dz, T, b, nu, chi, gamma, k3r, k3w)
+        base_rhs(yr, yw, t + 0.5 * dt, dz, eos, p, nu, chi, gamma, k3r, k3w)
         for i in range(n): yr[i] = rho[i] + dt * k3r[i]
         for i in range(n + 1): yw[i] = w[i] + dt * k3w[i]
         if store:
             stages[k, 3, :n] = yr; stages[k, 3, n:] = yw
-        base_rhs(yr, yw, t + dt, dz, T, b, nu, chi, gamma, k4r, k4w)
+        base_rhs(yr, yw, t + dt, dz, eos, p, nu, chi, gamma, k4r, k4w)
         for i in range(n):
             rho[i] += dt / 6.0 * (k1r[i] + 2.0 * k2r[i] + 2.0 * k3r[i] + k4r[i])
         for i in range(n + 1):
             w[i] += dt / 6.0 * (k1w[i] + 2.0 * k2w[i] + 2.0 * k3w[i] + k4w[i])
-    code, idx, cfl = _check_state(rho, w, b, T, dz, dt, nu, chi)
+    code, idx, cfl = _check_state(rho, w, eos, p, rmax, dz, dt)
     if code != 0:
         return code, nsteps, idx, cfl
     return 0, nsteps, -1, max(maxcfl, cfl)
@@ -193,7 +238,7 @@ def rk4_periods(rho, w, t0, dt, nsteps, dz, T, b, nu, chi, gamma, stages, store)
 # ----------------------------------------------------------------------------------------------
 # Python layer
 
-_LIMITS = {1: "NaN in the state", 2: "density <= 0 (positivity)", 3: "b*rho >= 1 (close packing)",
+_LIMITS = {1: "NaN in the state", 2: "density <= 0 (positivity)", 3: "density >= rho_max of the pressure law (b*rho >= 1 for model A)",
            4: "acoustic CFL > 2 (RK4 stability)"}
 
 
@@ -215,24 +260,25 @@ class Grid1D:
         return np.arange(self.nz + 1) * self.dz
 
 
-def min_cells(m: ModelA, wmax: float = 0.0) -> int:
+def min_cells(m: Column, wmax: float = 0.0) -> int:
     """Fewest cells that keep the cell Reynolds number (c_s + |w|) dz R/(1+chi) below RE_CELL_MAX.
 
-    c_s is the hydrostatic-bottom sound speed (sqrt(T) when b = 0); wmax a velocity scale
-    (default 2.5 (1 + Gamma): the largest |w0| measured in the T = R = 10 base states, Gamma <= 1.5)."""
-    cs = math.sqrt(m.T) if m.b == 0 else math.sqrt(_dp(min(0.999 / m.b, 2 * m.mean_density), m.T, m.b))
+    c_s is the sound speed at twice the mean density (below rho_max; sqrt(T) for model A with b = 0);
+    wmax a velocity scale (default 2.5 (1 + Gamma): the largest |w0| measured in the T = R = 10 base
+    states, Gamma <= 1.5). R/(1+chi) is 1/(nu (1+chi)) of the model's viscosity."""
+    cs = math.sqrt(m.c2(min(0.999 * m.rho_max, 2 * m.mean_density)))
     u = cs + max(wmax, 2.5 * (1.0 + m.gamma))
-    return max(MIN_NZ, int(math.ceil(m.H * u * m.R / ((1.0 + m.chi) * RE_CELL_MAX))))
+    return max(MIN_NZ, int(math.ceil(m.H * u / (m.nu * (1.0 + m.chi) * RE_CELL_MAX))))
 
 
-def check_grid(m: ModelA, nz: int) -> None:
+def check_grid(m: Column, nz: int) -> None:
     need = min_cells(m)
     if nz < need:
         raise InputError(f"stability: nz = {nz} is too coarse; allowed: nz >= {need} "
                          f"(cell Reynolds number (c_s + 2.5(1+Gamma)) dz R/(1+chi) <= {RE_CELL_MAX:g})")
 
 
-def hydrostatic(m: ModelA, grid: Grid1D, g: float = 1.0) -> np.ndarray:
+def hydrostatic(m: Column, grid: Grid1D, g: float = 1.0) -> np.ndarray:
     """The discrete hydrostatic state of the scheme (steady when Gamma = 0) with the given mean density.
 
     Cell to cell: P(rho_{i+1}) + dz g rho_{i+1}/2 = P(rho_i) - dz g rho_i/2 (exact balance of the
@@ -240,8 +286,10 @@ def hydrostatic(m: ModelA, grid: Grid1D, g: float = 1.0) -> np.ndarray:
     from scipy.optimize import brentq
 
     dz, n = grid.dz, grid.nz
-    if m.b == 0:
-        f = (m.T - 0.5 * dz * g) / (m.T + 0.5 * dz * g)
+    eos, p = m.eos, m.eos_params
+    ideal = _ideal_gas_temperature(m)
+    if ideal is not None:  # P = Tρ: closed form
+        f = (ideal - 0.5 * dz * g) / (ideal + 0.5 * dz * g)
         rho = f ** np.arange(n)
         return rho * m.mean_density / rho.mean()
 
@@ -249,11 +297,11 @@ def hydrostatic(m: ModelA, grid: Grid1D, g: float = 1.0) -> np.ndarray:
         r = np.empty(n)
         r[0] = r0
         for i in range(n - 1):
-            rhs = _p(r[i], m.T, m.b) - 0.5 * dz * g * r[i]
-            r[i + 1] = brentq(lambda x: _p(x, m.T, m.b) + 0.5 * dz * g * x - rhs, 0.0, r[i], xtol=1e-15, rtol=1e-15)
+            rhs = eos(r[i], p)[0] - 0.5 * dz * g * r[i]
+            r[i + 1] = brentq(lambda x: eos(x, p)[0] + 0.5 * dz * g * x - rhs, 0.0, r[i], xtol=1e-15, rtol=1e-15)
         return r
 
-    rmax = (1.0 - 1e-12) / m.b
+    rmax = (1.0 - 1e-12) * m.rho_max if math.isfinite(m.rho_max) else m.mean_density * n  # the whole mass in the bottom cell
     r0 = brentq(lambda r0: column(r0).mean() - m.mean_density, m.mean_density, rmax, xtol=1e-15, rtol=1e-15)
     return column(r0)
 
@@ -261,7 +309,7 @@ def hydrostatic(m: ModelA, grid: Grid1D, g: float = 1.0) -> np.ndarray:
 @dataclass
 class BaseState:
     """A time-periodic base state on a fixed RK4 time grid, with its stage states stored."""
-    model: ModelA
+    model: Column
     grid: Grid1D
     nsteps: int                 # RK4 steps per period
     y0: np.ndarray              # state (rho[nz], w[nz+1]) at t = 0 (mod 2 pi)
@@ -299,11 +347,11 @@ class BaseState:
         return t, self.stages[idx, 0, :n].copy(), self.stages[idx, 0, n:].copy()
 
 
-def _args(m: ModelA, grid: Grid1D):
-    return (grid.dz, m.T, m.b, m.nu, m.chi, m.gamma)
+def _args(m: Column, grid: Grid1D):
+    return (grid.dz, m.eos, m.eos_params, m.rho_max, m.nu, m.chi, m.gamma)
 
 
-def advance(m: ModelA, grid: Grid1D, y: np.ndarray, nsteps: int, periods: int = 1, store: bool = False,
+def advance(m: Column, grid: Grid1D, y: np.ndarray, nsteps: int, periods: int = 1, store: bool = False,
             t0: float = 0.0):
     """Integrate `periods` periods from y (copy); returns (y_end, stages_of_last_period or None, max_cfl)."""
     n = grid.nz
@@ -323,7 +371,7 @@ def advance(m: ModelA, grid: Grid1D, y: np.ndarray, nsteps: int, periods: int = 
     return np.concatenate([rho, w]), (stages if store else None), maxcfl
 
 
-def steps_for(m: ModelA, grid: Grid1D, umax: float, cfl: float = 1.0) -> int:
+def steps_for(m: Column, grid: Grid1D, umax: float, cfl: float = 1.0) -> int:
     """RK4 steps per period from the acoustic (c_s+|w|) and viscous limits."""
     dz = grid.dz
     dt_a = cfl * dz / umax
@@ -331,12 +379,12 @@ def steps_for(m: ModelA, grid: Grid1D, umax: float, cfl: float = 1.0) -> int:
     return int(math.ceil(TWO_PI / min(dt_a, dt_v)))
 
 
-def _speed(m: ModelA, y: np.ndarray, n: int) -> float:
+def _speed(m: Column, y: np.ndarray, n: int) -> float:
     rho, w = y[:n], y[n:]
-    return float(np.max(np.sqrt(_dp(rho, m.T, m.b))) + np.max(np.abs(w)))
+    return float(np.max(np.sqrt(m.c2(rho))) + np.max(np.abs(w)))
 
 
-def base_state(m: ModelA, nz: int, *, nsteps: int | None = None, cfl: float = 1.0, tol: float = 1e-10,
+def base_state(m: Column, nz: int, *, nsteps: int | None = None, cfl: float = 1.0, tol: float = 1e-10,
                warm_periods: int = 60, max_newton: int = 12, newton_from: float = 1e-5, y_init: np.ndarray | None = None,
                store: bool = True, check_resolution: bool = True) -> BaseState:
     """Periodic base state: `warm_periods` periods of integration, then Newton-Krylov polish to `tol`.
@@ -344,7 +392,6 @@ def base_state(m: ModelA, nz: int, *, nsteps: int | None = None, cfl: float = 1.
     The step count per period is fixed from the largest c_s + |w| met while warming up (with `cfl`),
     unless `nsteps` is given."""
     from scipy.sparse.linalg import LinearOperator, gmres
-    from continuum.floquet.tangent import tangent_period_q0
 
     m.check()
     if nz < MIN_NZ:
@@ -395,8 +442,8 @@ def base_state(m: ModelA, nz: int, *, nsteps: int | None = None, cfl: float = 1.
         dy, info = gmres(A, -r, rtol=1e-2 * min(1.0, res), restart=80, maxiter=3)
         dy[nz] = 0.0
         dy[-1] = 0.0
-        lam = 1.0  # backtrack: keep the density positive (and below 1/b)
-        while np.min(y[:nz] + lam * dy[:nz]) <= 0 or (m.b > 0 and np.max(m.b * (y[:nz] + lam * dy[:nz])) >= 1):
+        lam = 1.0  # backtrack: keep the density positive (and below rho_max)
+        while np.min(y[:nz] + lam * dy[:nz]) <= 0 or np.max(y[:nz] + lam * dy[:nz]) >= m.rho_max:
             lam *= 0.5
         y_try = y + lam * dy
         try:
@@ -409,3 +456,11 @@ def base_state(m: ModelA, nz: int, *, nsteps: int | None = None, cfl: float = 1.
         raise SolverBlowUp(f"1D base state: Newton did not reach periodicity ({res:.3g} > {max(tol, 1e-8):g}) "
                            f"after {it} iterations (nz = {nz}, Gamma = {m.gamma})")
     return BaseState(m, grid, nsteps, y, st if store else None, res, cflmax, it, periods, history)
+
+
+def _ideal_gas_temperature(m: Column) -> float | None:
+    """T when the model's pressure law is P = Tρ (constant c² = P/ρ), else None."""
+    rho = np.array([0.1, 0.3, 0.7]) * min(1.0, 0.999 * m.rho_max)
+    P, c2 = m.eos(rho, m.eos_params)
+    T = float(c2[0])
+    return T if np.allclose(c2, T, rtol=1e-14, atol=0) and np.allclose(P, T * rho, rtol=1e-14, atol=0) else None

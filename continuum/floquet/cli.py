@@ -81,7 +81,7 @@ def params_from(args) -> dict:
 
 def run(args) -> int:
     from granconv.artifacts import atomic_h5, config_hash, set_aside, up_to_date, canonical_json
-    from continuum.floquet.base_state import ModelA, check_grid
+    from continuum.floquet.base_state import Column, check_grid
     from continuum.floquet.monodromy import scan_gamma, find_gamma_c
 
     if args.model.upper() != "A":
@@ -97,7 +97,7 @@ def run(args) -> int:
     if args.nq < 1 or not (0 <= args.qmin <= args.qmax) or not math.isfinite(args.qmax):
         raise InputError(f"stability: q range qmin = {args.qmin}, qmax = {args.qmax}, nq = {args.nq} is invalid; "
                          "allowed: 0 <= qmin <= qmax, nq >= 1")
-    model = ModelA(T=p["T"], R=p["R"], gamma=max(gammas), H=p["H"], chi=p["chi"], b=p["b"],
+    model = Column.of("A", T=p["T"], R=p["R"], gamma=max(gammas), H=p["H"], chi=p["chi"], b=p["b"],
                    mean_density=p["mean_density"])
     for g in gammas:
         model.with_(gamma=float(g)).check()

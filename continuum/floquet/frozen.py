@@ -19,7 +19,7 @@ def frozen_operator(base, q: float, step: int, stage: int = 0) -> np.ndarray:
     n = g.nz
     R, W, U = unpack(np.eye(nvec(n)), n)
     dR, dW, dU = np.empty_like(R), np.empty_like(W), np.empty_like(U)
-    lin_rhs(base.stages[step, stage], n, float(q), g.dz, m.T, m.b, m.nu, m.chi, R, W, U, dR, dW, dU)
+    lin_rhs(base.stages[step, stage], n, float(q), g.dz, m.eos, m.eos_params, m.nu, m.chi, R, W, U, dR, dW, dU)
     return pack(dR, dW, dU)
 
 

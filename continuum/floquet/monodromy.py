@@ -22,7 +22,7 @@ from scipy.optimize import brentq, minimize_scalar
 from scipy.sparse.linalg import LinearOperator, eigs, ArpackNoConvergence
 
 from granconv.errors import InputError, SolverBlowUp
-from continuum.floquet.base_state import ModelA, BaseState, base_state, TWO_PI
+from continuum.floquet.base_state import Column, BaseState, base_state, TWO_PI
 from continuum.floquet.tangent import period_map, nvec
 
 REAL_TOL = 1e-7  # |Im mu| <= REAL_TOL |mu|: the dominant multiplier is real (ARPACK returns exact zeros there)
@@ -154,7 +154,7 @@ def max_sigma(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: int = 
     return float(sig[i]), float(qs[i]), qs, sig, nmv
 
 
-def scan_gamma(model: ModelA, gamma: float, nz: int, qs=None, nsteps=None, cfl: float = 1.0,
+def scan_gamma(model: Column, gamma: float, nz: int, qs=None, nsteps=None, cfl: float = 1.0,
                refine: bool = True, qmin=0.05, qmax=2.0, nq=12, y_init=None, check_resolution=True,
                adaptive: bool = True, q_tol: float = 2e-3) -> Scan:
     """Base state at Gamma, sigma_eff over q and its maximum.
@@ -186,7 +186,7 @@ def scan_gamma(model: ModelA, gamma: float, nz: int, qs=None, nsteps=None, cfl: 
                 time.perf_counter() - t0, nmv, None, bs)
 
 
-def find_gamma_c(model: ModelA, nz: int, lo: float, hi: float, *, nsteps=None, cfl: float = 1.0,
+def find_gamma_c(model: Column, nz: int, lo: float, hi: float, *, nsteps=None, cfl: float = 1.0,
                  qmin=0.05, qmax=2.0, nq=12, xtol=2e-4, check_resolution=True, qs=None, refine=True,
                  adaptive: bool = True, q_tol: float = 2e-3, level: float = 0.0, scan0: "QScan | None" = None):
     """Gamma_c where max_q sigma_eff crosses `level` (0: Gamma_c) in [lo, hi] (brentq); None if it does not.
@@ -236,7 +236,7 @@ def branch_of(mu: complex) -> int:
     return 0
 
 
-def resonances(model: ModelA, qmin: float, qmax: float) -> np.ndarray:
+def resonances(model: Column, qmin: float, qmax: float) -> np.ndarray:
     """q_n = n/(2c) in [qmin, qmax]: a horizontal sound wave of frequency c q completes n/2 cycles per
     drive period, so its multiplier pair meets the real axis (phase 0 or pi) and may split into a
     real pair, one of them less damped: a resonance tongue. c = sqrt(P'(mean density)) (sqrt(T) when b = 0)."""

@@ -5,7 +5,8 @@ Perturbation (real form): rho = rho0 + r(z,t) cos qx, w = w0 + w1(z,t) cos qx, u
     r_t  = -q rho0 u1 - d_z(rho0 w1 + r w0)
     u1_t = -w0 d_z u1 + q P'(rho0) r/rho0 + nu[d_zz u1 - q^2 u1] - nu chi q (q u1 + d_z w1)
     w1_t = -d_z(w0 w1) - [d_z(P' r) - P0_z r/rho0]/rho0 + nu[d_zz w1 - q^2 w1] + nu chi d_z(q u1 + d_z w1)
-The z-discretisation is the exact Jacobian of `bouncing.base_rhs` (same staggered grid: r and u1 in
+P is the model's own numba `eos(rho, params)` (P and P' = c²), passed to the kernels.
+The z-discretisation is the exact Jacobian of `base_state.base_rhs` (same staggered grid: r and u1 in
 cells, w1 on faces, u1 = w1 = 0 on the walls via odd ghosts / wall faces), the x-derivative is exact
 (Fourier), and RK4 is linearised stage by stage using the stored base stages, so at q = 0 the
 propagator over a period is exactly the derivative of the discrete period map (Newton uses it).
@@ -18,18 +19,16 @@ import math
 import numpy as np
 from numba import njit
 
-from continuum.floquet.base_state import _p, _dp
-
 
 @njit(cache=True)
-def lin_rhs(y0, n, q, dz, T, b, nu, chi, R, W, U, dR, dW, dU):
+def lin_rhs(y0, n, q, dz, eos, p, nu, chi, R, W, U, dR, dW, dU):
     """Linear RHS for a block; y0 = base stage state (rho0[n], w0[n+1])."""
     m = R.shape[1]
     inv = 1.0 / dz
     inv2 = inv * inv
     for i in range(n):
         r0 = y0[i]
-        cs2r = _dp(r0, T, b) / r0
+        cs2r = eos(r0, p)[1] / r0
         wc = 0.5 * (y0[n + i] + y0[n + i + 1])
         for k in range(m):
             um = U[i - 1, k] if i > 0 else -U[0, k]
@@ -53,9 +52,9 @@ def lin_rhs(y0, n, q, dz, T, b, nu, chi, R, W, U, dR, dW, dU):
         rl = y0[j - 1]
         rr = y0[j]
         rb = 0.5 * (rl + rr)
-        dP0 = _p(rr, T, b) - _p(rl, T, b)
-        a = _dp(rr, T, b)
-        c = _dp(rl, T, b)
+        Pr, a = eos(rr, p)
+        Pl, c = eos(rl, p)
+        dP0 = Pr - Pl
         wm = y0[n + j - 1]
         wp = y0[n + j + 1]
         for k in range(m):
@@ -83,7 +82,7 @@ def _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, c):
 
 
 @njit(cache=True)
-def lin_period(stages, n, q, dz, T, b, nu, chi, dt, R, W, U):
+def lin_period(stages, n, q, dz, eos, p, nu, chi, dt, R, W, U):
     """Advance the block (R, W, U) over the stored steps (one period) with linearised RK4, in place."""
     nsteps = stages.shape[0]
     m = R.shape[1]
@@ -96,13 +95,13 @@ def lin_period(stages, n, q, dz, T, b, nu, chi, dt, R, W, U):
     h = 0.5 * dt
     for s in range(nsteps):
         aR[:, :] = 0.0; aW[:, :] = 0.0; aU[:, :] = 0.0
-        lin_rhs(stages[s, 0], n, q, dz, T, b, nu, chi, R, W, U, kR, kW, kU)
+        lin_rhs(stages[s, 0], n, q, dz, eos, p, nu, chi, R, W, U, kR, kW, kU)
         _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, 1.0)
-        lin_rhs(stages[s, 1], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        lin_rhs(stages[s, 1], n, q, dz, eos, p, nu, chi, sR, sW, sU, kR, kW, kU)
         _axpy_stage(R, W, U, h, kR, kW, kU, sR, sW, sU, aR, aW, aU, 2.0)
-        lin_rhs(stages[s, 2], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        lin_rhs(stages[s, 2], n, q, dz, eos, p, nu, chi, sR, sW, sU, kR, kW, kU)
         _axpy_stage(R, W, U, dt, kR, kW, kU, sR, sW, sU, aR, aW, aU, 2.0)
-        lin_rhs(stages[s, 3], n, q, dz, T, b, nu, chi, sR, sW, sU, kR, kW, kU)
+        lin_rhs(stages[s, 3], n, q, dz, eos, p, nu, chi, sR, sW, sU, kR, kW, kU)
         c = dt / 6.0
         for i in range(n):
             for k in range(m):
@@ -139,7 +138,7 @@ def period_map(base, q: float, V: np.ndarray) -> np.ndarray:
     m, g = base.model, base.grid
     shape = V.shape
     R, W, U = unpack(np.asarray(V, dtype=float), g.nz)
-    lin_period(base.stages, g.nz, float(q), g.dz, m.T, m.b, m.nu, m.chi, base.dt, R, W, U)
+    lin_period(base.stages, g.nz, float(q), g.dz, m.eos, m.eos_params, m.nu, m.chi, base.dt, R, W, U)
     return pack(R, W, U).reshape(shape)
 
 
@@ -149,15 +148,14 @@ def tangent_period_q0(m, grid, nsteps, stages, v: np.ndarray) -> np.ndarray:
     R = np.array(v[:n], dtype=float).reshape(n, 1).copy()
     W = np.array(v[n:], dtype=float).reshape(n + 1, 1).copy()
     U = np.zeros((n, 1))
-    lin_period(stages, n, 0.0, grid.dz, m.T, m.b, m.nu, m.chi, 2.0 * math.pi / nsteps, R, W, U)
+    lin_period(stages, n, 0.0, grid.dz, m.eos, m.eos_params, m.nu, m.chi, 2.0 * math.pi / nsteps, R, W, U)
     return np.concatenate([R[:, 0], W[:, 0]])
 
 
-def lin_rhs_numpy(y0, n, q, dz, T, b, nu, chi, R, W, U):
+def lin_rhs_numpy(y0, n, q, dz, eos, p, nu, chi, R, W, U):
     """Straightforward numpy version of `lin_rhs` (same scheme; reference for tests and the bench)."""
     rho0, w0 = y0[:n, None], y0[n:, None]
-    P0 = T * rho0 / (1.0 - b * rho0)
-    dP = T / (1.0 - b * rho0) ** 2
+    P0, dP = eos(np.ascontiguousarray(rho0), p)
     Ug = np.concatenate([-U[:1], U, -U[-1:]], axis=0)          # odd ghosts: u1 = 0 on the walls
     wc = 0.5 * (w0[:-1] + w0[1:])
     div = q * U + (W[1:] - W[:-1]) / dz
@@ -176,14 +174,14 @@ def lin_rhs_numpy(y0, n, q, dz, T, b, nu, chi, R, W, U):
     return dR, dW, dU
 
 
-def lin_period_numpy(stages, n, q, dz, T, b, nu, chi, dt, R, W, U):
+def lin_period_numpy(stages, n, q, dz, eos, p, nu, chi, dt, R, W, U):
     """Straightforward numpy version of `lin_period` (bench reference)."""
     W[0] = 0.0
     W[n] = 0.0
     for s in range(stages.shape[0]):
-        k1 = lin_rhs_numpy(stages[s, 0], n, q, dz, T, b, nu, chi, R, W, U)
-        k2 = lin_rhs_numpy(stages[s, 1], n, q, dz, T, b, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k1)))
-        k3 = lin_rhs_numpy(stages[s, 2], n, q, dz, T, b, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k2)))
-        k4 = lin_rhs_numpy(stages[s, 3], n, q, dz, T, b, nu, chi, *(a + dt * k for a, k in zip((R, W, U), k3)))
+        k1 = lin_rhs_numpy(stages[s, 0], n, q, dz, eos, p, nu, chi, R, W, U)
+        k2 = lin_rhs_numpy(stages[s, 1], n, q, dz, eos, p, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k1)))
+        k3 = lin_rhs_numpy(stages[s, 2], n, q, dz, eos, p, nu, chi, *(a + 0.5 * dt * k for a, k in zip((R, W, U), k2)))
+        k4 = lin_rhs_numpy(stages[s, 3], n, q, dz, eos, p, nu, chi, *(a + dt * k for a, k in zip((R, W, U), k3)))
         for a, c1, c2, c3, c4 in zip((R, W, U), k1, k2, k3, k4):
             a += dt / 6.0 * (c1 + 2 * c2 + 2 * c3 + c4)

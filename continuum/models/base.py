@@ -1,13 +1,12 @@
-"""What a continuum model declares, and the defaults the generic solver relies on.
+"""What the generic solver asks of a model (`ModelBase`), and that object built from a declaration.
 
 The solver integrates, for the conservative variables U = (ρ, ρvx, ρvz),
 
     ∂t U + ∇·F(U) = (0, ρ a(t)) + ρ ν [∇²v + χ ∇(∇·v)]  (+ the model's local stiff source)
 
-with the flux F built from the model's pressure law P(ρ). A model supplies:
+with the flux F built from the model's pressure law P(ρ). A model object supplies:
 
-- `eos(rho, p)`          → (P, c²): plain arithmetic on scalars or arrays, compiled by numba;
-                           `eos_params` is the float array `p` passed to it;
+- `eos(rho, p)`          → (P, c²): a module-level numba function; `eos_params` is the float array `p`;
 - `body_force(t)`        → uniform acceleration (ax, az) added to the momentum as ρ a;
 - `nu`, `chi`            → kinematic viscosity and bulk factor of the viscous operator
                            (velocity form: ∂t v = ν[∇²v + χ∇(∇·v)], no slip on the walls);
@@ -16,6 +15,9 @@ with the flux F built from the model's pressure law P(ρ). A model supplies:
 - `rest_acceleration(rho)` → acceleration of the state at rest (for the initial profile);
 - `rho_max`              → the density the pressure law forbids reaching (inf if none);
 - `validate_grid(grid)`  → InputError if the grid cannot resolve the model.
+
+`DeclaredModel(declaration, case)` is that object for a model file `continuum/models/<name>.py`
+(see `continuum.models` for what a declaration holds).
 """
 from __future__ import annotations
 
@@ -24,12 +26,9 @@ import math
 import numpy as np
 
 from granconv.errors import InputError
+from granconv.schema import check_value
 
-
-def eos_isothermal(rho, p):
-    """P = T ρ / (1 − b ρ), c² = dP/dρ = T / (1 − b ρ)²  (p = [T, b])."""
-    q = 1.0 / (1.0 - p[1] * rho)
-    return p[0] * rho * q, p[0] * q * q
+from continuum.models.model_a import eos as eos_isothermal
 
 
 class ModelBase:
@@ -103,3 +102,76 @@ class ModelBase:
         """Parameters recorded in the solution's attributes."""
         return {"model": self.name, "nu": self.nu, "chi": self.chi, "rho_max": self.rho_max,
                 "eos_params": [float(v) for v in self.eos_params]}
+
+
+def checked_values(decl, values: dict) -> dict:
+    """The declared parameters' values, each checked against its range (`InputError` names the key)."""
+    out = {}
+    for name, fld in decl.PARAMETERS.items():
+        v = values[name]
+        key = f"{decl.SECTION}.{name}"
+        out[name] = float(v) if (fld.inf_ok and v == math.inf) else check_value(key, v, fld)
+    return out
+
+
+def parameter_values(decl, case: dict) -> dict:
+    """Values of a model's parameters in a case (defaults resolved by the model's `resolve`)."""
+    section = case.get(decl.SECTION, {})
+    values = {n: section.get(n, fld.default) for n, fld in decl.PARAMETERS.items()}
+    resolve = getattr(decl, "resolve", None)
+    return checked_values(decl, resolve(values, case) if resolve else values)
+
+
+def body_force_of(decl, t: float, gamma: float) -> tuple[float, float]:
+    """The model's body force (none declared: no body force)."""
+    f = getattr(decl, "body_force", None)
+    return (0.0, 0.0) if f is None else f(t, gamma)
+
+
+class DeclaredModel(ModelBase):
+    """The solver's model object made from a declaration module and a validated case."""
+
+    def __init__(self, decl, case: dict):
+        super().__init__(case)
+        self.decl = decl
+        self.name = decl.NAME
+        self.eos = decl.eos
+        self.gamma = float(case["drive"]["gamma"])
+        self.values = parameter_values(decl, case)
+        self.eos_params = np.asarray(decl.eos_parameters(self.values), dtype=np.float64)
+        self.nu, self.chi = (float(v) for v in decl.viscosity(self.values))
+        self.rho_max = float(decl.rho_max(self.values)) if hasattr(decl, "rho_max") else math.inf
+        self.has_relax = hasattr(decl, "relax")
+        self.relax_params = decl.relax_parameters(self.values, self.gamma) if self.has_relax else None
+
+    def __getattr__(self, name):  # parameter values as attributes: m.T, m.tau
+        values = self.__dict__.get("values", {})
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    def body_force(self, t: float) -> tuple[float, float]:
+        return body_force_of(self.decl, t, self.gamma)
+
+    def rest_acceleration(self, rho):
+        f = getattr(self.decl, "rest_acceleration", None)
+        if f is not None:
+            return f(rho, self.values, self.gamma)
+        return self.body_force(0.0)[1] + 0.0 * rho
+
+    def relax(self, rho, vx, vz, t: float, h: float) -> None:
+        self.decl.relax(rho, vz, float(t), float(h), self.relax_params)
+
+    def validate_grid(self, grid, periodic_x: bool = False, key_prefix: str = "continuum") -> None:
+        own = getattr(self.decl, "grid_criterion", None)
+        if own is None:
+            return super().validate_grid(grid, periodic_x, key_prefix)
+        return own(self, grid, periodic_x, key_prefix)
+
+    def check_initial(self, rho: np.ndarray) -> None:
+        f = getattr(self.decl, "check_initial", None)
+        if f is not None:
+            f(rho, self.values)
+
+    def describe(self) -> dict:
+        return {**super().describe(), **self.values, "gamma": self.gamma}

@@ -5,7 +5,7 @@
     ∂t vz + (v·∇)vz = (V(ρ,t) − vz)/τ − (c0²/ρ) ∂z ρ + μ ∇²vz
     V(ρ,t) = V0(ρ)(−1 + Γ sin t),   V0(ρ) = (ρc − ρ)^β θ(ρc − ρ),   0 < β ≤ 1.
 
-On the generic solver: pressure P = c0² ρ (the isothermal law with T = c0², b = 0),
+On the generic solver: pressure P = c0² ρ (model A's law with T = c0², b = 0),
 viscosity ν = μ with χ = 0, NO body force (the drive enters only through V/τ), and
 the relaxation term as the stiff local source `relax`: at frozen ρ the sub-problem
 dvz/ds = (V0(ρ)(−1 + Γ sin s) − vz)/τ is linear and is solved exactly over the
@@ -19,8 +19,8 @@ bounded by ρc^β(1+Γ)) and the step never shrinks with τ. V0 needs no derivat
 so the singular dV0/dρ at ρc (β < 1) never enters the scheme; the kink is
 evaluated as max(ρc − ρ, 0)^β, exactly 0 for ρ ≥ ρc ("locking").
 
-Parameters: model_b.c0_sq (default continuum.T), model_b.mu (default 1/continuum.R),
-model_b.tau, .rho_c, .beta and drive.gamma. `tau = inf` (only from Python, not TOML)
+The one declaration of model B: parameters in the case's [model_b] table (c0_sq defaults
+to continuum.T, mu to 1/continuum.R). `tau = inf` (only from Python, not TOML)
 switches the relaxation off exactly: model B then is model A without body force.
 """
 from __future__ import annotations
@@ -31,34 +31,61 @@ import numba
 import numpy as np
 
 from granconv.errors import InputError
+from granconv.schema import parameter
 
-from continuum.models.base import ModelBase, eos_isothermal
+from continuum.models.model_a import eos  # P = c0² ρ is model A's law with T = c0², b = 0
+
+NAME = "B"
+SECTION = "model_b"
+TITLE = "model B: isothermal gas relaxing to the drive velocity V(ρ, t) on a time τ"
+PARAMETERS = {
+    "c0_sq": parameter(None, 0.0, 1e6, lo_open=True, optional=True, units="(g/ω)²",
+                       doc="sound speed squared (default: continuum.T)", fitted=True, role="pressure"),
+    "mu": parameter(None, 0.0, 1e6, optional=True, units="g²/ω³",
+                    doc="kinematic viscosity (default: 1/continuum.R)", fitted=True, role="viscosity"),
+    "tau": parameter(1.0, 0.0, 1e9, lo_open=True, units="1/ω", doc="relaxation time of v_z towards V(ρ,t)",
+                     fitted=True, role="relaxation_time", inf_ok=True),
+    "rho_c": parameter(0.6, 0.0, 1.0, lo_open=True, units="1", doc="locking (close-packed) solid fraction",
+                       fit_range=(0.05, 1.0)),
+    "beta": parameter(0.5, 0.0, 1.0, lo_open=True, units="1", doc="exponent of V0 = (ρc − ρ)^β",
+                      fit_range=(0.05, 1.0)),
+}
+
+
+def resolve(values: dict, case: dict) -> dict:
+    """c0_sq and mu not given: model A's T and 1/R."""
+    c = case["continuum"]
+    return {**values, "c0_sq": float(c["T"] if values["c0_sq"] is None else values["c0_sq"]),
+            "mu": float(1.0 / c["R"] if values["mu"] is None else values["mu"])}
+
+
+def eos_parameters(values: dict) -> np.ndarray:
+    return np.array([values["c0_sq"], 0.0], dtype=np.float64)
+
+
+def viscosity(values: dict) -> tuple[float, float]:
+    return values["mu"], 0.0
+
+
+def relax_parameters(values: dict, gamma: float) -> np.ndarray:
+    """The float array `relax` and `relaxation_velocity` take: [τ, Γ, ρc, β]."""
+    return np.array([values["tau"], gamma, values["rho_c"], values["beta"]], dtype=np.float64)
 
 
 @numba.njit(cache=True)
-def _relax_vz(rho, vz, rho_c, beta, a, gain):
-    """vz ← a·vz + V0(ρ)·gain in place, V0 = max(ρc − ρ, 0)^β (2D arrays).
-
-    β = 1/2 and β = 1 take sqrt / identity instead of the (several times slower) general power.
-    """
-    nz, nx = rho.shape
-    mode = 1 if beta == 0.5 else (2 if beta == 1.0 else 0)
-    for k in range(nz):
-        for i in range(nx):
-            d = rho_c - rho[k, i]
-            if d > 0.0:
-                if mode == 1:
-                    v0 = math.sqrt(d)
-                elif mode == 2:
-                    v0 = d
-                else:
-                    v0 = d**beta
-            else:
-                v0 = 0.0
-            vz[k, i] = a * vz[k, i] + v0 * gain
+def relaxation_velocity(rho, params):
+    """V0(ρ) = max(ρc − ρ, 0)^β, scalar or array; exactly 0 at and above ρc. β = 1/2, 1 skip the general power."""
+    d = np.maximum(params[2] - rho, 0.0)
+    beta = params[3]
+    if beta == 0.5:
+        return np.sqrt(d)
+    if beta == 1.0:
+        return d
+    return d**beta
 
 
-def relax_factors(t: float, h: float, tau: float, gamma: float) -> tuple[float, float]:
+@numba.njit(cache=True)
+def relax_factors(t, h, tau, gamma):
     """(a, gain) with vz(t+h) = a vz(t) + V0 gain the exact solution at frozen ρ.
 
     a = e^{−h/τ}; gain = −(1 − a) + Γ I with I = y_p(t+h) − a y_p(t), where
@@ -68,76 +95,36 @@ def relax_factors(t: float, h: float, tau: float, gamma: float) -> tuple[float, 
     """
     if math.isinf(tau):
         return 1.0, 0.0
-    x = h / tau
-    one_minus_a = -math.expm1(-x)
+    one_minus_a = -math.expm1(-h / tau)
     a = 1.0 - one_minus_a
     s2 = 2.0 * math.sin(0.5 * h)
     tm = t + 0.5 * h
     q = 1.0 + tau * tau
     dyp = s2 * (math.cos(tm) + tau * math.sin(tm)) / q
     yp0 = (math.sin(t) - tau * math.cos(t)) / q
-    integral = dyp + one_minus_a * yp0
-    return a, -one_minus_a + gamma * integral
+    return a, -one_minus_a + gamma * (dyp + one_minus_a * yp0)
 
 
-class Model(ModelBase):
-    name = "B"
-    eos = staticmethod(eos_isothermal)
-    has_relax = True
+@numba.njit(cache=True)
+def relax(rho, vz, t, h, params):
+    """Exact update of vz (2D, in place) over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ."""
+    a, gain = relax_factors(t, h, params[0], params[1])
+    if a == 1.0 and gain == 0.0:
+        return
+    nz, nx = rho.shape
+    for k in range(nz):
+        for i in range(nx):
+            vz[k, i] = a * vz[k, i] + relaxation_velocity(rho[k, i], params) * gain
 
-    def __init__(self, case: dict):
-        super().__init__(case)
-        mb, d = case["model_b"], case["derived"]
-        self.c0_sq = float(d["c0_sq"] if mb.get("c0_sq") is None else mb["c0_sq"])
-        self.mu = float(d["mu"] if mb.get("mu") is None else mb["mu"])
-        self.tau, self.rho_c, self.beta = float(mb["tau"]), float(mb["rho_c"]), float(mb["beta"])
-        self.gamma = float(case["drive"]["gamma"])
-        if not self.c0_sq > 0:
-            raise InputError(f"model_b.c0_sq = {self.c0_sq!r} is invalid; allowed: c0_sq > 0")
-        if not self.mu >= 0:
-            raise InputError(f"model_b.mu = {self.mu!r} is invalid; allowed: mu >= 0")
-        if not self.tau > 0:
-            raise InputError(f"model_b.tau = {self.tau!r} is invalid; allowed: tau > 0")
-        if not self.rho_c > 0:
-            raise InputError(f"model_b.rho_c = {self.rho_c!r} is invalid; allowed: rho_c > 0")
-        if not 0 < self.beta <= 1:
-            raise InputError(f"model_b.beta = {self.beta!r} is invalid; allowed: 0 < beta <= 1")
-        if not self.gamma >= 0:
-            raise InputError(f"drive.gamma = {self.gamma!r} is invalid; allowed: gamma >= 0")
-        self.eos_params = np.array([self.c0_sq, 0.0])
-        self.nu = self.mu
-        self.chi = 0.0
-        self.rho_max = math.inf
 
-    # -- physics -------------------------------------------------------------------
-    def V0(self, rho):
-        """V0(ρ) = (ρc − ρ)^β θ(ρc − ρ); exactly 0 at and above ρc."""
-        return np.maximum(self.rho_c - np.asarray(rho, float), 0.0) ** self.beta
+def rest_acceleration(rho, values: dict, gamma: float):
+    """At rest at t = 0 (sin 0 = 0): vz' = V(ρ, 0)/τ = −V0(ρ)/τ balances −(c0²/ρ)∂zρ."""
+    return -relaxation_velocity(np.asarray(rho, float), relax_parameters(values, gamma)) / values["tau"]
 
-    def V(self, rho, t: float):
-        return self.V0(rho) * (-1.0 + self.gamma * math.sin(t))
 
-    def body_force(self, t: float) -> tuple[float, float]:
-        return 0.0, 0.0
-
-    def rest_acceleration(self, rho):
-        """At rest at t = 0 (sin 0 = 0): vz' = V(ρ, 0)/τ = −V0(ρ)/τ balances −(c0²/ρ)∂zρ."""
-        return -self.V0(rho) / self.tau
-
-    def relax(self, rho, vx, vz, t: float, h: float) -> None:
-        """Exact update of vz over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ (vx unchanged)."""
-        a, gain = relax_factors(float(t), float(h), self.tau, self.gamma)
-        if a == 1.0 and gain == 0.0:
-            return
-        _relax_vz(rho, vz, self.rho_c, self.beta, a, gain)
-
-    def check_initial(self, rho: np.ndarray) -> None:
-        lo = float(np.min(rho))
-        if lo >= self.rho_c:
-            raise InputError(f"model_b.rho_c = {self.rho_c:g} is invalid for this fill: the initial density is "
-                             f">= rho_c everywhere (min {lo:.4g}), the bed is locked; allowed: rho_c > {lo:.4g} "
-                             f"or a smaller mean density")
-
-    def describe(self) -> dict:
-        return {**super().describe(), "c0_sq": self.c0_sq, "mu": self.mu, "tau": self.tau,
-                "rho_c": self.rho_c, "beta": self.beta, "gamma": self.gamma}
+def check_initial(rho: np.ndarray, values: dict) -> None:
+    lo = float(np.min(rho))
+    if lo >= values["rho_c"]:
+        raise InputError(f"{SECTION}.rho_c = {values['rho_c']:g} is invalid for this fill: the initial density is "
+                         f">= rho_c everywhere (min {lo:.4g}), the bed is locked; allowed: rho_c > {lo:.4g} "
+                         f"or a smaller mean density")

@@ -96,9 +96,9 @@ class Manufactured:
 
 def mms_case(T=1.0, R=20.0, chi=0.5, b=0.2, gamma=0.5, W=2.0, H=1.0):
     """A model-A parameter set for the manufactured solution (not a physical case)."""
-    from continuum.models.model_a import Model
+    from continuum.models import get_model
     case = {"continuum": {"T": T, "R": R, "chi": chi, "b": b}, "drive": {"gamma": gamma}}
-    return Model(case), W, H
+    return get_model("A", case), W, H
 
 
 def run_mms(n: int, integrator: str = "explicit", backend: str = "numba", t_end: float = 0.5,

@@ -54,7 +54,8 @@ def sources(model, x, z, t, W, H):
     c2, mu = model.c0_sq, model.mu
     s_r = d["rho_t"] + d["rho_x"] * u + r * d["u_x"] + d["rho_z"] * w + r * d["w_z"]
     s_x = r * (d["u_t"] + u * d["u_x"] + w * d["u_z"]) + c2 * d["rho_x"] - r * mu * d["u_lap"] + u * s_r
-    relax = (model.V(r, t) - w) / model.tau if math.isfinite(model.tau) else 0.0 * r
+    V = model.decl.relaxation_velocity(r, model.relax_params) * (-1.0 + model.gamma * math.sin(t))
+    relax = (V - w) / model.tau if math.isfinite(model.tau) else 0.0 * r
     s_z = (r * (d["w_t"] + u * d["w_x"] + w * d["w_z"]) + c2 * d["rho_z"] - r * mu * d["w_lap"]
            - r * relax + w * s_r)
     return s_r, s_x, s_z

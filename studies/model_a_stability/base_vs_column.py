@@ -30,7 +30,7 @@ def main():
     a = ap.parse_args()
     from granconv.case import load_case
     from continuum.api import solve_case
-    from continuum.floquet.base_state import ModelA, base_state
+    from continuum.floquet.base_state import Column, base_state
 
     case = load_case("dem_cases/examples/paper_reference.toml")
     H = float(case["derived"]["continuum_height"])
@@ -38,7 +38,7 @@ def main():
                      nx=1, nz=a.nz2d, cycles=a.cycles, average_cycles=2)
     nph = sol.phase["rho"].shape[0]
     rho2 = sol.phase["rho"][:, :, 0] / float(case["derived"]["mean_density"])  # b = 0: scale-free
-    bs = base_state(ModelA(gamma=1.2, H=H), a.nz1d)
+    bs = base_state(Column.of("A", gamma=1.2, H=H), a.nz1d)
     n = bs.grid.nz
     t = np.arange(bs.nsteps) * bs.dt
     rho = bs.stages[:, 0, :n] / bs.model.mean_density

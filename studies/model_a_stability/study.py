@@ -23,10 +23,10 @@ import numpy as np
 
 from granconv.artifacts import atomic_path
 
-from continuum.floquet.base_state import ModelA, base_state, min_cells
+from continuum.floquet.base_state import Column, base_state, min_cells
 from continuum.floquet.monodromy import scan_q, max_sigma, direct_growth, floquet
 
-REF = ModelA(T=10.0, R=10.0, H=10.0, chi=0.0, b=0.0, mean_density=0.5)
+REF = Column.of("A", T=10.0, R=10.0, H=10.0, chi=0.0, b=0.0, mean_density=0.5)
 Q_CURVE = np.round(np.concatenate([[0.02, 0.05], np.arange(0.1, 2.51, 0.1)]), 4)
 Q_CONV = [0.05, 0.4, 0.6, 1.0]
 

@@ -79,7 +79,7 @@ def test_equation_fit_flags_undetermined_parameters(tmp_path):
     write_fields(tmp_path / "f.h5", grid, {"rho": rho[0], "jx": zero[0], "jz": zero[0]},
                  phase={"rho": rho, "vx": zero, "vz": zero}, phases=ph, case=case)
     r = fit_equation(read_fields(tmp_path / "f.h5"), case, "A", ("T", "R"), n_boot=20)
-    assert not r.converged and "inv_R not determined" in r.message
+    assert not r.converged and "R not determined: its term (viscous) vanishes" in r.message
     assert r.values["T"] == pytest.approx(8.0, rel=0.01)  # the pressure balance still gives T
 
 

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from continuum.floquet.base_state import ModelA, base_state
+from continuum.floquet.base_state import Column, base_state
 from continuum.floquet.monodromy import find_gamma_c, floquet, sample_q, scan_gamma
 from continuum.floquet.tangent import lin_period_numpy, nvec, period_map, unpack
 
 ROOT = Path(__file__).resolve().parents[2]
-REF = ModelA(T=10.0, R=10.0, H=10.0)
+REF = Column.of("A", T=10.0, R=10.0, H=10.0)
 NZ = 300          # production grid (converged to ~1e-3 in sigma)
 QMIN, QMAX = 0.1, 1.5
 LEVEL = -0.0335   # crossed between Gamma = 1.05 and 1.3 by both methods' max_q sigma_eff
@@ -51,7 +51,7 @@ def _matvec(bs):
     t_numba = _best(lambda: period_map(bs, 0.4, v))
     st = bs.stages[: bs.nsteps // 10]  # numpy over a tenth of the period, scaled
     R, W, U = unpack(v, n)
-    t_np = _best(lambda: lin_period_numpy(st, n, 0.4, bs.grid.dz, REF.T, REF.b, REF.nu, REF.chi, bs.dt,
+    t_np = _best(lambda: lin_period_numpy(st, n, 0.4, bs.grid.dz, REF.eos, REF.eos_params, REF.nu, REF.chi, bs.dt,
                                           R.copy(), W.copy(), U.copy()), 2) * bs.nsteps / st.shape[0]
     return {"matvec_numba_cpu_s": t_numba, "matvec_numpy_cpu_s": t_np, "ratio_numba_over_numpy": t_np / t_numba}
 

@@ -37,11 +37,11 @@ def test_column_agrees_with_independent_base_state():
     """
     from granconv.case import load_case
     from continuum.api import solve_case
-    from continuum.floquet.base_state import ModelA, base_state
+    from continuum.floquet.base_state import Column, base_state
 
     case = load_case(REF)
     nz = 512
-    m = ModelA(T=10.0, R=10.0, gamma=1.2, H=case["derived"]["continuum_height"],
+    m = Column.of("A", T=10.0, R=10.0, gamma=1.2, H=case["derived"]["continuum_height"],
                mean_density=case["derived"]["mean_density"])
     _, rho_b, _ = base_state(m, nz).sample(64)
     sol = solve_case(case, "A", nx=1, nz=nz, cycles=12, average_cycles=1, integrator="imex",

@@ -13,8 +13,9 @@ from continuum.api import apply_overrides, solve_case
 from continuum.fv.initial import initial_state
 from continuum.fv.integrators import make_integrator
 from continuum.models import get_model
-from continuum.models.base import ModelBase, eos_isothermal
-from continuum.models.model_b import relax_factors
+from continuum.models.base import ModelBase
+from continuum.models.model_a import eos as eos_isothermal
+from continuum.models.model_b import relax_factors, relaxation_velocity
 from continuum.fv.timeloop import integrate
 from continuum.fv.scheme import Scheme
 from continuum.verification import mms_b as mms
@@ -46,8 +47,7 @@ def test_mms_second_order_with_relaxation(case, integrator):
 
 def test_mms_relaxation_term_is_exercised(case):
     """The manufactured source must carry the relaxation: a model with another τ misses the exact solution."""
-    m_ok, m_wrong = mms_model(case, 0.5), mms_model(case, 0.5)
-    m_wrong.tau = 5.0  # solver relaxes with τ = 5 while the source assumes τ = 0.5
+    m_ok, m_wrong = mms_model(case, 0.5), mms_model(case, 5.0)  # solver relaxes with τ = 5, the source assumes 0.5
     src = mms.sources(m_ok, *np.meshgrid(np.linspace(0.1, 0.9, 5), np.linspace(0.1, 0.9, 5)), 0.3, 1.0, 1.0)
     e_ok = mms.run(m_ok, 16, "explicit", t_end=0.5, source_model=m_ok)[0]
     e_bad = mms.run(m_wrong, 16, "explicit", t_end=0.5, source_model=m_ok)[0]
@@ -79,7 +79,7 @@ def test_V0_cutoff_and_kink(case):
     for beta in (0.2, 0.5, 1.0):
         m = get_model("B", apply_overrides(case, {"model_b.beta": beta, "model_b.rho_c": 0.6}))
         rho = np.array([0.0, 0.3, 0.59999, 0.6, 0.6000001, 0.9, 5.0])
-        v0 = m.V0(rho)
+        v0 = relaxation_velocity(rho, m.relax_params)
         assert np.all(np.isfinite(v0))
         assert np.all(v0[3:] == 0.0)
         assert v0[:3] == pytest.approx((0.6 - rho[:3]) ** beta)

@@ -7,13 +7,13 @@ import h5py
 import numpy as np
 import pytest
 
-from continuum.floquet.base_state import ModelA, base_state, advance, hydrostatic, Grid1D, min_cells
+from continuum.floquet.base_state import Column, base_state, advance, hydrostatic, Grid1D, min_cells
 from continuum.floquet.monodromy import floquet, direct_growth, monodromy_dense, scan_q, sigma_of
 from continuum.floquet.tangent import tangent_period_q0, period_map, nvec
 from granconv.errors import InputError
 from tests.helpers.cli import run_cli, assert_one_line_error
 
-SOFT = ModelA(T=10.0, R=2.0, gamma=1.2, H=10.0)  # strongly sloshing but viscous enough for 60 cells
+SOFT = Column.of("A", T=10.0, R=2.0, gamma=1.2, H=10.0)  # strongly sloshing but viscous enough for 60 cells
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_tangent_linear_is_derivative_of_period_map(soft_base):
 
 
 def test_floquet_monodromy_arnoldi_and_direct_integration_agree():
-    m = ModelA(T=10.0, R=1.0, gamma=1.2)
+    m = Column.of("A", T=10.0, R=1.0, gamma=1.2)
     bs = base_state(m, 30)
     q = 0.5
     M = monodromy_dense(bs, q)
@@ -64,7 +64,7 @@ def test_floquet_monodromy_arnoldi_and_direct_integration_agree():
 
 @pytest.mark.parametrize("b", [0.0, 0.8])
 def test_mass_mode_multiplier_is_one_at_q0(b):
-    m = ModelA(T=10.0, R=2.0, gamma=1.1, b=b, mean_density=0.3)
+    m = Column.of("A", T=10.0, R=2.0, gamma=1.1, b=b, mean_density=0.3)
     bs = base_state(m, 80)
     mu = floquet(bs, 0.0, k=3, tol=1e-12).multipliers
     assert abs(mu[0] - 1.0) < 1e-9
@@ -75,7 +75,7 @@ def test_mass_mode_multiplier_is_one_at_q0(b):
 
 
 def test_gamma0_hydrostatic_state_is_steady_and_stable():
-    m = ModelA(T=10.0, R=2.0, gamma=0.0)
+    m = Column.of("A", T=10.0, R=2.0, gamma=0.0)
     g = Grid1D(40, m.H)
     rho = hydrostatic(m, g)
     y0 = np.concatenate([rho, np.zeros(41)])
@@ -90,7 +90,7 @@ def test_gamma0_hydrostatic_state_is_steady_and_stable():
 
 
 def test_hydrostatic_with_excluded_volume_has_the_mean_density():
-    m = ModelA(T=1.0, R=2.0, gamma=0.0, b=1.5, mean_density=0.5)
+    m = Column.of("A", T=1.0, R=2.0, gamma=0.0, b=1.5, mean_density=0.5)
     rho = hydrostatic(m, Grid1D(30, m.H))
     assert abs(rho.mean() - 0.5) < 1e-10 and rho.max() * 1.5 < 1 and np.all(np.diff(rho) < 0)
 
@@ -99,15 +99,15 @@ def test_model_check_rejects_bad_parameters():
     for kw, frag in (({"T": 0.0}, "T = 0"), ({"R": -1.0}, "R = -1"), ({"gamma": -0.1}, "gamma"),
                      ({"b": 3.0, "mean_density": 0.5}, "b * mean_density")):
         with pytest.raises(InputError, match=frag.replace("*", r"\*")):
-            ModelA(**kw).check()
+            Column.of("A", **kw).check()
     with pytest.raises(InputError, match="nz"):
-        base_state(ModelA(), 40)  # T = R = 10 needs ~290 cells by the cell-Reynolds criterion
-    assert min_cells(ModelA(gamma=1.2)) > 100
+        base_state(Column.of("A"), 40)  # T = R = 10 needs ~290 cells by the cell-Reynolds criterion
+    assert min_cells(Column.of("A", gamma=1.2)) > 100
 
 
 @pytest.mark.parametrize("args,frags", [
-    (["--T", "-1"], ["T = -1", "T > 0"]),
-    (["--R", "0"], ["R = 0", "R > 0"]),
+    (["--T", "-1"], ["T = -1", "(0, 1e+06]"]),
+    (["--R", "0"], ["R = 0", "(0, 1e+09]"]),
     (["--gamma", "-0.2"], ["gamma", ">= 0"]),
     (["--nz", "20"], ["nz = 20", "nz >="]),
     (["--b", "2.5", "--mean-density", "0.5"], ["b * mean_density", "< 1"]),
@@ -147,7 +147,9 @@ def test_numba_kernel_matches_numpy_reference():
     R, U = rng.standard_normal((n, m)), rng.standard_normal((n, m))
     W = rng.standard_normal((n + 1, m))
     W[0] = W[-1] = 0.0
-    args = (0.7, 0.3, 5.0, 0.4, 0.1, 0.6)  # q, dz, T, b, nu, chi
+    from continuum.fv.kernels_numba import kernel_eos
+    from continuum.models.model_a import eos
+    args = (0.7, 0.3, kernel_eos(eos), np.array([5.0, 0.4]), 0.1, 0.6)  # q, dz, eos, [T, b], nu, chi
     out = [np.empty_like(R), np.empty_like(W), np.empty_like(U)]
     lin_rhs(y0, n, *args, R, W, U, *out)
     ref = lin_rhs_numpy(y0, n, *args, R, W, U)

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from continuum.floquet.base_state import ModelA, base_state
+from continuum.floquet.base_state import Column, base_state
 from continuum.floquet.monodromy import adaptive_scan, branch_of, scan_q
 
-REF = ModelA(T=10.0, R=10.0, gamma=1.2, H=10.0)
+REF = Column.of("A", T=10.0, R=10.0, gamma=1.2, H=10.0)
 
 
 @pytest.mark.slow
