@@ -1,6 +1,8 @@
 """The case file: one TOML scene for every stage, validated at load.
 
-Schema is data (`SCHEMA`): section → key → `Field`. Unknown keys are errors
+Schema is data (`SCHEMA`): section → key → `Field` (granconv.schema): the stage settings
+declared here plus each model's parameters, read from its declaration
+`continuum/models/<name>.py` (pure data, no solver import). Unknown keys are errors
 (typos), every number has a range, and a bad value raises `InputError` with one
 line naming the key, the value and the allowed range. `load_case` returns a plain
 nested dict with every default filled in and the derived quantities in

@@ -27,7 +27,7 @@ from granconv.fields import read_fields
 from continuum.models import model_names
 
 from compare.comparison.same_case import check_same_case
-from compare.fit.common import case_value, parse_free
+from compare.fit.common import case_value, default_free, parameters, parse_free
 from compare.fit.equation import N_BOOT, fit_equation
 
 
@@ -41,7 +41,9 @@ def add_arguments(p) -> None:
                    help="equation-based (fast), forward through the solver (accurate), both (default), constitutive "
                         "(from the measured stress), or all three")
     p.add_argument("--free", default=None,
-                   help="comma-separated parameters to fit (A: T,R[,chi,b]; B: c0_sq,mu,tau[,rho_c,beta])")
+                   help="comma-separated parameters to fit (default first, then the others: " + "; ".join(
+                       f"{m}: {','.join(default_free(m))}[,{','.join(n for n in parameters(m) if n not in default_free(m))}]"
+                       for m in model_names()) + ")")
     p.add_argument("--nx", type=int, default=None, help="forward fit: solver cells across (default: continuum.nx)")
     p.add_argument("--nz", type=int, default=None, help="forward fit: solver cells up")
     p.add_argument("--cycles", type=int, default=None, help="forward fit: periods integrated per solve")

@@ -13,6 +13,8 @@ import numpy as np
 
 from granconv.errors import InputError
 
+from continuum.models import declaration
+
 STABILITY_VERSION = "stability-A/1 (staggered FV + RK4 tangent linear, ARPACK)"
 
 
@@ -60,14 +62,16 @@ def _range(text: str, name: str, n_parts: int):
 
 def params_from(args) -> dict:
     """Model parameters: defaults (paper reference), then the case, then the flags."""
-    p = {"T": 10.0, "R": 10.0, "chi": 0.0, "b": 0.0, "mean_density": 0.5, "H": 10.0, "W": 10.0, "gamma": 1.2}
+    model_a = declaration("A")
+    p = {**{n: f.default for n, f in model_a.PARAMETERS.items()},
+         "mean_density": 0.5, "H": 10.0, "W": 10.0, "gamma": 1.2}
     case = None
     if args.case:
-        from granconv.case import load_case
+        from granconv.case import load_case, parameter_values
 
         case = load_case(args.case)
-        c, d = case["continuum"], case["derived"]
-        p.update(T=c["T"], R=c["R"], chi=c["chi"], b=c["b"], mean_density=d["mean_density"],
+        d = case["derived"]
+        p.update(parameter_values(model_a, case), mean_density=d["mean_density"],
                  H=d["continuum_height"], W=d["continuum_width"], gamma=case["drive"]["gamma"])
     for k, a in (("T", "T"), ("R", "R"), ("chi", "chi"), ("b", "b"), ("mean_density", "mean_density"),
                  ("H", "height"), ("W", "width"), ("gamma", "gamma")):
@@ -97,8 +101,8 @@ def run(args) -> int:
     if args.nq < 1 or not (0 <= args.qmin <= args.qmax) or not math.isfinite(args.qmax):
         raise InputError(f"stability: q range qmin = {args.qmin}, qmax = {args.qmax}, nq = {args.nq} is invalid; "
                          "allowed: 0 <= qmin <= qmax, nq >= 1")
-    model = Column.of("A", T=p["T"], R=p["R"], gamma=max(gammas), H=p["H"], chi=p["chi"], b=p["b"],
-                   mean_density=p["mean_density"])
+    model = Column.of("A", gamma=max(gammas), H=p["H"], mean_density=p["mean_density"],
+                      **{n: p[n] for n in declaration("A").PARAMETERS})
     for g in gammas:
         model.with_(gamma=float(g)).check()
     check_grid(model, args.nz)

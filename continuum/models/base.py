@@ -28,12 +28,10 @@ import numpy as np
 from granconv.errors import InputError
 from granconv.schema import check_value
 
-from continuum.models.model_a import eos as eos_isothermal
-
 
 class ModelBase:
     name = "?"
-    eos = staticmethod(eos_isothermal)
+    eos = None  # the model's numba pressure law eos(rho, p) -> (P, c²)
     has_relax = False
 
     def __init__(self, case: dict):

@@ -23,7 +23,7 @@ PROBE = textwrap.dedent("""
     sys.path.insert(0, sys.argv[1])
     import law_c
     from continuum.fv import kernels_numba as kn
-    from continuum.models.base import eos_isothermal
+    from continuum.models.model_a import eos as eos_isothermal
     r = np.full((4, 5), 0.5); z = np.zeros((4, 5)); u, w, c = z.copy(), z.copy(), z.copy()
     out = {}
     for name, law in (("isothermal", eos_isothermal), ("new_law", law_c.eos)):

@@ -164,10 +164,12 @@ class _RelaxModel:
 
     def __new__(cls, tau, V):
         from continuum.models.base import ModelBase
+        from continuum.models.model_a import eos
 
         class M(ModelBase):
             name = "relax-test"
             has_relax = True
+            eos = staticmethod(eos)
 
             def __init__(self):
                 self.eos_params = np.array([1.0, 0.0])
