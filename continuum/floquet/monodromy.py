@@ -240,7 +240,7 @@ def resonances(model: Column, qmin: float, qmax: float) -> np.ndarray:
     """q_n = n/(2c) in [qmin, qmax]: a horizontal sound wave of frequency c q completes n/2 cycles per
     drive period, so its multiplier pair meets the real axis (phase 0 or pi) and may split into a
     real pair, one of them less damped: a resonance tongue. c = sqrt(P'(mean density)) (sqrt(T) when b = 0)."""
-    c = math.sqrt(model.T) / (1.0 - model.b * model.mean_density)
+    c = math.sqrt(model.c2(model.mean_density))
     n = np.arange(max(1, math.ceil(2.0 * c * qmin)), math.floor(2.0 * c * qmax) + 1)
     return n / (2.0 * c)
 
@@ -337,7 +337,7 @@ def sound_speed_max(base: BaseState) -> float:
     """Largest isothermal sound speed sqrt(P'(rho)) met in the base state (sqrt(T) when b = 0)."""
     m = base.model
     rho = float(np.max(base.stages[:, 0, :base.grid.nz])) if base.stages is not None else m.mean_density
-    return math.sqrt(m.T) / (1.0 - m.b * rho)
+    return math.sqrt(m.c2(rho))
 
 
 def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: int = 12, *, q_tol: float = 2e-3,

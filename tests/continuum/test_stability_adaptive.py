@@ -7,12 +7,12 @@ import h5py
 import numpy as np
 import pytest
 
-from continuum.floquet.base_state import ModelA, base_state
+from continuum.floquet.base_state import Column, base_state
 from continuum.floquet.monodromy import (adaptive_scan, branch_of, find_gamma_c, resonances, sample_q,
                                          scan_gamma, track_maxima)
 from tests.helpers.cli import assert_one_line_error, run_cli
 
-SOFT = ModelA(T=10.0, R=2.0, gamma=1.2, H=10.0)
+SOFT = Column.of("A", T=10.0, R=2.0, gamma=1.2, H=10.0)
 
 
 @pytest.fixture(scope="module")
