@@ -164,12 +164,12 @@ class _RelaxModel:
 
     def __new__(cls, tau, V):
         from continuum.models.base import ModelBase
-        from continuum.models.model_a import eos
+        from continuum.models.model_a import eos as isothermal
 
         class M(ModelBase):
             name = "relax-test"
             has_relax = True
-            eos = staticmethod(eos)
+            eos = staticmethod(isothermal)
 
             def __init__(self):
                 self.eos_params = np.array([1.0, 0.0])
