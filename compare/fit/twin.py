@@ -21,7 +21,8 @@ from granconv.artifacts import atomic_h5, write_json_atomic
 from granconv.case import case_config, validate
 from granconv.fields import read_fields, write_grid, write_var
 
-from continuum.models import case_keys
+from continuum.models import case_keys, declaration
+from continuum.models.base import parameter_values
 
 from compare.fit.constitutive import fit_constitutive, model_stress
 from compare.fit.equation import fit_equation
@@ -83,11 +84,10 @@ def twin_stress(sol, case, model) -> dict:
     """
     rho = np.asarray(sol.phase["rho"], float)
     vx, vz = (np.nan_to_num(np.asarray(sol.phase[n], float)) for n in ("vx", "vz"))
-    if model == "A":
-        c = case["continuum"]
-        P, visc, chi = c["T"] * rho / (1.0 - c["b"] * rho), 1.0 / c["R"], c["chi"]
-    else:
-        P, visc, chi = case["derived"]["c0_sq"] * rho, case["derived"]["mu"], 0.0
+    decl = declaration(model)
+    values = parameter_values(decl, case)
+    P = decl.eos(np.ascontiguousarray(rho), decl.eos_parameters(values))[0]  # the model's own law
+    visc, chi = decl.viscosity(values)
     st = model_stress(rho, vx, vz, sol.grid, P, visc, chi)
     st["p"] = 0.5 * (st["sigma_xx"] + st["sigma_zz"])
     return st
