@@ -105,7 +105,7 @@ def case_at_fit(case: dict, path: str, model: str) -> tuple[dict, dict, dict]:
         except InputError as e:
             fit.problems.append(f"fitted values unusable: {e}")
     at = []
-    for n, key in MODEL_PARAMETERS[model].items():
+    for n, key in case_keys(model).items():
         sec, k = key.split(".")
         if n in fit.values and case[sec].get(k) is not None:
             at.append(f"{n} = {case[sec][k]:g}")

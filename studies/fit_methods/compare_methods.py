@@ -21,12 +21,12 @@ from granconv.case import load_case
 from granconv.errors import InputError
 from granconv.fields import read_fields
 
-from compare.fit.common import DEFAULT_FREE, case_value
+from compare.fit.common import case_value, default_free
 from compare.fit.constitutive import fit_constitutive
 from compare.fit.equation import fit_equation
 
 ROOT = Path(__file__).resolve().parents[2]
-FREE = {"A": ("T", "R", "b"), "B": DEFAULT_FREE["B"]}
+FREE = {"A": ("T", "R", "b"), "B": default_free("B")}
 
 
 def forward_attempt(fs, case, model, free, start):
@@ -55,7 +55,7 @@ def run(case_path, paths) -> dict:
         res["constitutive_seed1"] = fit_constitutive(fss[:1], case, model, free, maps_path=maps).to_dict()
         if len(fss) > 1:
             res["constitutive_all_seeds"] = fit_constitutive(fss, case, model, free).to_dict()
-        start = {n: case_value(case, n) for n in free if n != "b"}
+        start = {n: case_value(case, model, n) for n in free if n != "b"}
         res["forward"] = forward_attempt(fss[0], case, model, tuple(start), start)
         out["models"][model] = res
         print(model, json.dumps({k: (v["params"], v["converged"], v["message"][:200]) for k, v in res.items()},
