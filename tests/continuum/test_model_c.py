@@ -154,4 +154,4 @@ def test_model_c_compared_and_reported(model_c_run, model_c_fit):
     p = run_cli("report", d, "--out", root / "report", env=env)
     assert p.returncode == 0, p.stderr
     html = (root / "report" / "index.html").read_text()
-    assert "C verdict" in html and "modelc" in html
+    assert '<th colspan="3">model C</th>' in html and "modelc" in html and "T0 = " in html
