@@ -9,8 +9,10 @@ start state from the last `depth` periods' residuals f = P(U) − U:
 
 (ΔF, ΔG the differences of successive residuals and period-end states; W scales density and
 mass flux to their own magnitudes). Every ΔG column conserves mass, so the mixed state does
-too. It starts once the plain residual is below `start_below` (far from the orbit the period
-map is too nonlinear to extrapolate), and restarts from plain stepping whenever a mixed state
+too. It starts once the plain residual is below `start_below` and has fallen in each of the
+last `contracting` periods (far from the orbit, or in an irregular transient, the period map is
+no contraction to extrapolate: started at 1e-2 alone, it took the fitted square bed 225 periods
+instead of plain stepping's 121), and restarts from plain stepping whenever a mixed state
 is not admissible (the scheme's state check: ρ > 0, ρ < ρmax, finite) or the residual grows
 more than `grow` times its best. The time loop evaluates convergence on the true period map
 (the residual of the period started from the mixed state), so acceleration never changes
@@ -26,8 +28,11 @@ ACCELERATORS = ("none", "anderson")
 class Anderson:
     """Anderson mixing of the period map (see the module doc)."""
 
-    def __init__(self, scheme, depth: int = 6, start_below: float = 1e-2, grow: float = 10.0):
+    def __init__(self, scheme, depth: int = 6, start_below: float = 1e-2, grow: float = 10.0, contracting: int = 5):
         self.scheme = scheme
+        self.contracting = int(contracting)
+        self.plain: list[float] = []
+        self.engaged = False
         self.depth = int(depth)
         self.start_below = float(start_below)
         self.grow = float(grow)
@@ -45,16 +50,23 @@ class Anderson:
 
     def restart(self):
         self.F, self.G, self.best = [], [], np.inf
+        self.engaged = False
         self.restarts += 1
 
     def __call__(self, U_start: np.ndarray, U_end: np.ndarray) -> np.ndarray:
         w = self._weights(U_end)
         f = (U_end - U_start) * w
         res = float(np.max(np.abs(f)))
-        if res > self.start_below:
-            return U_end
+        self.plain.append(res)
+        if not self.engaged:   # wait for a contracting approach: an irregular transient is no orbit to extrapolate
+            recent = self.plain[-self.contracting - 1:]
+            if res > self.start_below or len(recent) <= self.contracting or \
+                    any(b >= a for a, b in zip(recent, recent[1:])):
+                return U_end
+            self.engaged = True
         if res > self.grow * self.best:
             self.restart()
+            return U_end
         self.best = min(self.best, res)
         self.F.append(f.ravel())
         self.G.append(U_end.ravel().copy())
