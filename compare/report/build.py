@@ -69,29 +69,33 @@ def solution_info(sol, model: str) -> dict:
     source = str(a.get("parameter_source", "case (not recorded)"))
     shown = []
     decl = declarations().get(model)  # a model whose file is not on this machine: no parameter list
-    for name in (decl.PARAMETERS if decl is not None else ()):
+    for name in fit_vals or (decl.PARAMETERS if decl is not None else ()):  # the fitted ones, else all
         if name in params:
             err = (fit_vals.get(name) or {}).get("stderr") if source == "fit" else None
             shown.append(f"{name} = {_value_err(params[name], err)}")
-    flags = []
+    flags, details = [], []
     problems = _json_attr(a, "fit_problems", [])
     if source.startswith("case (fit"):
-        flags.append("fit unusable, solved at the case values: " + "; ".join(problems))
+        flags.append("fit unusable")
+        details.append("fit unusable, solved at the case values: " + "; ".join(problems))
     conv = str(a["convergence"]) if "convergence" in a else None
     if conv is None:
         conv_text = f"fixed length ({a.get('cycles', '?')} periods, last {a.get('average_cycles', '?')} averaged); " \
                     "no convergence criterion recorded"
         flags.append("convergence not tested")
+        details.append("convergence not tested")
     elif conv in ("periodic", "stationary"):
         conv_text = f"{conv} after {a.get('periods', '?')} periods (residual {fmt(a.get('convergence_residual'), 2)}" \
                     f"{', tolerance ' + fmt(a.get('convergence_tol'), 2) if 'convergence_tol' in a else ''})"
     else:
         conv_text = f"neither periodic nor stationary within {a.get('periods', '?')} periods " \
                     f"(residual {fmt(a.get('convergence_residual'), 2)})"
-        flags.append("not converged: its rolls are not evidence")
+        flags.append("not converged")
+        details.append("not converged: its rolls are not evidence")
     return {"model": model, "label": plots.SOURCE_LABEL.get(model, model), "source": source,
             "params": ", ".join(shown) or "–", "grid": f"{params.get('nx', '?')} × {params.get('nz', '?')}",
-            "grid_source": str(a.get("grid_source", "case")), "convergence": conv_text, "flags": flags}
+            "grid_source": str(a.get("grid_source", "case")), "convergence": conv_text, "flags": flags,
+            "details": details}
 
 
 def case_facts(c: Case) -> str:
@@ -171,8 +175,8 @@ def case_section(c: Case, infos: dict, figs: dict) -> dict:
         rr = dict(c.cmp["rolls"][n])
         rr["_psi"] = stream_function(fs.get("cycle_mean", "jx"), fs.get("cycle_mean", "jz"), fs.grid)[0]
         rolls[n] = rr
-    sub = {n: f"{_nroll(rolls[n])} roll(s) in the bed" +
-              (f" — {c.cmp['matches'][n]['verdict']}" if n in c.cmp["matches"] else "") for n in sources}
+    sub = {n: f"{_nroll(rolls[n])} rolls in the bed" +
+              (f"\n{c.cmp['matches'][n]['verdict']}" if n in c.cmp["matches"] else "") for n in sources}
     fig = plots.fig_case_fields(f"{c.name}: Γ = {c.case['drive']['gamma']:g}, bed aspect ratio "
                                 f"{c.cmp['derived']['aspect_ratio_bed']:.2f}", sources, rolls, floor,
                                 c.cmp["derived"]["bed_height"], sub)
@@ -255,7 +259,7 @@ def summary_text(overview: list[dict]) -> str:
             if cell is None:
                 continue
             i = cell["info"]
-            flags = f"  [{'; '.join(i['flags'])}]" if i["flags"] else ""
+            flags = f"  [{'; '.join(i['details'])}]" if i["details"] else ""
             lines.append(f"  model {m}: {cell['verdict']} ({cell['rolls']} rolls) at {i['params']} ({i['source']}), "
                          f"{i['grid']} cells, {i['convergence']}{flags}")
     return "\n".join(lines) + "\n"
