@@ -88,7 +88,7 @@ def test_report_html_is_self_contained(rendered):
     assert (out / "sigma_eff_square.png").exists()
     # beside each verdict: the parameters the model was solved at and the flags that qualify it
     summary = (out / "summary.txt").read_text()
-    assert "model A" in summary and "fit unusable" in summary and "c0_sq = 0.5 ± 0.05, mu = 0.1" in summary
+    assert "model A" in summary and "fit unusable" in summary and "at c0_sq = 0.5 ± 0.05 (fit)" in summary  # the fitted ones only
     assert "neither periodic nor stationary within 400 periods" in text and "periodic after" in text
     assert "explains 2% of the variance" in text and "ρ z" not in text and "rms z-score" in text
 
