@@ -199,7 +199,7 @@ def find_gamma_c(model: Column, nz: int, lo: float, hi: float, *, nsteps=None, c
     Returns (gamma_c or None, q_m at gamma_c or None, list of (Gamma, sigma_max, q_m) evaluated)."""
     evals = []
     memo: dict = {}
-    state = {"scan": scan0}
+    state = {"scan": scan0, "centres": {}}   # centres: Gamma -> where each tracked maximum was found
     use_track = adaptive and refine
 
     def f(g):
@@ -207,7 +207,9 @@ def find_gamma_c(model: Column, nz: int, lo: float, hi: float, *, nsteps=None, c
             return memo[g]
         if use_track and state["scan"] is not None:
             bs = base_state(model.with_(gamma=float(g)), nz, nsteps=nsteps, cfl=cfl, check_resolution=check_resolution)
-            smax, qm = track_maxima(bs, state["scan"], q_tol=q_tol)
+            near = min(state["centres"], key=lambda x: abs(x - g)) if state["centres"] else None
+            smax, qm, state["centres"][g] = track_maxima(bs, state["scan"], q_tol=q_tol,
+                                                         centres=state["centres"].get(near))
         else:
             s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs,
                            refine=refine, check_resolution=check_resolution, adaptive=adaptive, q_tol=q_tol)
@@ -384,43 +386,64 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
                  res, nmv)
 
 
+def _local_top(base: BaseState, qc: float, v0, q_tol: float, lo: float, hi: float, steps: int = 8) -> list:
+    """Samples at qc and qc +- q_tol, walked uphill by q_tol until the highest one has a neighbour on
+    each side (or sits on the bound lo/hi); sorted by q."""
+    mid = sample_q(base, qc, v0=v0)
+    pts = [mid] + [sample_q(base, q, v0=mid.vector) for q in (qc - q_tol, qc + q_tol) if lo <= q <= hi]
+    pts.sort(key=lambda x: x.q)
+    for _ in range(steps):
+        i = int(np.argmax([x.sigma for x in pts]))
+        if 0 < i < len(pts) - 1:
+            break
+        q = pts[i].q + (q_tol if i == len(pts) - 1 else -q_tol)
+        if not lo <= q <= hi:
+            break
+        pts.append(sample_q(base, q, v0=pts[i].vector))
+        pts.sort(key=lambda x: x.q)
+    return pts
+
+
 def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01,
-                 slack: float = 3e-3) -> tuple[float, float]:
-    """(sigma_max, q_max) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
+                 slack: float = 3e-3, centres: list | None = None) -> tuple[float, float, list]:
+    """(sigma_max, q_max, centres) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
 
     Candidates: the global maximum of prev and every local maximum (or falling end) within `margin`
-    of it, the global one first. A candidate whose own q now lies more than `slack` below the best
-    found is dropped after that one sample (a maximum within q_tol of it cannot make up more than
-    about (1/2)|sigma''| q_tol^2 ~ 2e-3 here). Otherwise it is re-sampled at q_c +- q_tol (a bound
-    candidate at q_c and its inner neighbour) and, when the middle is still the highest on one
-    branch, at the parabolic vertex; if not, a small adaptive scan on q_c +- 8 q_tol finds where it went."""
+    of it, the global one first; `centres` (returned by a call at a nearer Gamma) moves them to where
+    they were found last. A candidate whose own q now lies more than `slack` below the best found is
+    dropped after that one sample. Otherwise `_local_top` walks uphill in steps of q_tol and the top
+    gets one more sample at its parabolic vertex; where the top's neighbours are on another branch
+    (a tongue edge) a small adaptive scan on q_c +- 8 q_tol finds it."""
     S, best = prev.samples, prev.sigma_max
     lo, hi = S[0].q, S[-1].q
-    ends = [] if len(S) < 2 else [S[0].q] if S[0].sigma >= S[1].sigma else []
-    ends += [S[-1].q] if len(S) >= 2 and S[-1].sigma >= S[-2].sigma else []
-    others = {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin}
-    others |= {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin}
-    cands = [prev.q_max] + sorted(others - {prev.q_max})
-    out = []
-    for qc in cands:
+    if centres is None:
+        ends = [] if len(S) < 2 else [S[0].q] if S[0].sigma >= S[1].sigma else []
+        ends += [S[-1].q] if len(S) >= 2 and S[-1].sigma >= S[-2].sigma else []
+        others = {S[i].q for i in _local_maxima(S) if S[i].sigma >= best - margin}
+        others |= {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin}
+        centres = [prev.q_max] + sorted(others - {prev.q_max})
+    out, moved = [], []
+    for qc in centres:
         v0 = min(S, key=lambda s: abs(s.q - qc)).vector
-        mid = sample_q(base, qc, v0=v0)
-        if out and mid.sigma < max(out)[0] - slack:
-            continue
-        loc = [mid]
-        for q in (qc - q_tol, qc + q_tol):
-            if lo <= q <= hi:
-                loc.append(sample_q(base, q, v0=mid.vector))
-        loc.sort(key=lambda x: x.q)
-        i = int(np.argmax([x.sigma for x in loc]))
-        if qc in (lo, hi) and loc[i].q == qc:   # still falling away from the bound: the bound is the maximum
-            out.append((loc[i].sigma, loc[i].q))
-            continue
-        qv = _vertex(loc, 1) if len(loc) == 3 and i == 1 else None
-        if qv is not None:
-            loc.append(sample_q(base, qv, v0=loc[1].vector))
-            out.append(max((x.sigma, x.q) for x in loc))
-            continue
-        a = adaptive_scan(base, max(lo, qc - 8 * q_tol), min(hi, qc + 8 * q_tol), 5, q_tol=q_tol, v0=mid.vector)
-        out.append((a.sigma_max, a.q_max))
-    return max(out)
+        if out:
+            first = sample_q(base, qc, v0=v0)
+            if first.sigma < max(out)[0] - slack:
+                moved.append(qc)
+                continue
+            v0 = first.vector
+        pts = _local_top(base, qc, v0, q_tol, lo, hi)
+        i = int(np.argmax([x.sigma for x in pts]))
+        if pts[i].q in (lo, hi):   # the maximum is the bound itself
+            found = (pts[i].sigma, pts[i].q)
+        elif pts[i - 1].branch == pts[i].branch == pts[i + 1].branch:
+            qv = _vertex(pts, i)
+            top = [] if qv is None else [sample_q(base, qv, v0=pts[i].vector)]
+            found = max((x.sigma, x.q) for x in pts + top)
+        else:
+            a = adaptive_scan(base, max(lo, qc - 8 * q_tol), min(hi, qc + 8 * q_tol), 5, q_tol=q_tol,
+                              v0=pts[i].vector)
+            found = (a.sigma_max, a.q_max)
+        out.append(found)
+        moved.append(found[1])
+    smax, qm = max(out)
+    return smax, qm, moved

@@ -62,11 +62,11 @@ def test_adaptive_maximum_equals_a_brute_force_fine_scan(soft, soft_scan):
 def test_tracking_the_maxima_across_gamma_agrees_with_a_full_scan(soft, soft_scan):
     near = base_state(SOFT.with_(gamma=1.25), 60)
     full = adaptive_scan(near, 0.05, 2.0, 12)
-    smax, qm = track_maxima(near, soft_scan)
+    smax, qm, _ = track_maxima(near, soft_scan)
     assert abs(smax - full.sigma_max) < 2e-4 and abs(qm - full.q_max) < 5e-3
     inner = adaptive_scan(near, 0.2, 2.0, 12)   # without the q -> 0 bound: the tongue is the maximum
     prev = adaptive_scan(soft, 0.2, 2.0, 12)
-    smax, qm = track_maxima(near, prev)
+    smax, qm, _ = track_maxima(near, prev)
     assert abs(smax - inner.sigma_max) < 2e-4 and abs(qm - inner.q_max) < 5e-3
 
 
