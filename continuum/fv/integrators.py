@@ -2,9 +2,13 @@
 
 - `Explicit`: SSP-RK3 (Shu–Osher) on everything; the step obeys the advective limit
   Σ(|v|+c)/h · dt ≤ cfl and the viscous one (the SSP-RK3 real-axis bound 2.51, used as 2).
+- `ExplicitRK2`: SSP-RK2 (Heun) on everything, two stages instead of three, the same limits
+  (its SSP coefficient is 1 as well; its real-axis bound is exactly 2).
 - `IMEX`: Strang splitting  V(dt/2) · H(dt) · V(dt/2), H = SSP-RK3 on the hyperbolic part
   and the body force, V = the L-stable SDIRK2 viscous step solved exactly (sine/Fourier
   transform for χ = 0, sparse LU otherwise). Only the advective limit remains.
+
+- `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds.
 
 A model with a stiff local source (`has_relax`) gets it as the outermost Strang
 substeps R(dt/2) ... R(dt/2) in both steppers (exact/implicit update from the model).
@@ -17,6 +21,7 @@ import numpy as np
 from granconv.errors import InputError
 
 VISC_STABLE = 2.0  # |dt λ| allowed for SSP-RK3 on the negative real axis (true bound ≈ 2.51)
+VISC_STABLE_RK2 = 1.5  # the same for SSP-RK2 (true real-axis bound 2, reached only in a cusp)
 
 
 class _Base:
@@ -41,7 +46,7 @@ class _Base:
         np.multiply(U[0], vz, out=U[2])
         return U
 
-    def _rk3(self, U, t, dt, viscous):
+    def _runge_kutta(self, U, t, dt, viscous):
         """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified)."""
         s, U1, U2 = self.s, self._U1, self._U2
         out = np.empty_like(U)
@@ -72,8 +77,26 @@ class Explicit(_Base):
     def step(self, U, t, dt):
         if self.s.model.has_relax:
             U = self._relax(U.copy(), t, 0.5 * dt)
-        U = self._rk3(U, t, dt, viscous=True)
+        U = self._runge_kutta(U, t, dt, viscous=True)
         return self._relax(U, t + 0.5 * dt, 0.5 * dt)
+
+
+class ExplicitRK2(Explicit):
+    name = "explicit-rk2"
+    stages = 2
+
+    def limits(self, rate):
+        """As `Explicit`, but the viscous bound is 1.5: SSP-RK2's stability region reaches −2 on the real axis
+        only in a cusp, and advection adds imaginary parts (at 2 the MMS run on 64 × 32 blows up)."""
+        adv, visc = super().limits(rate)
+        return adv, visc * (VISC_STABLE_RK2 / VISC_STABLE)
+
+    def _runge_kutta(self, U, t, dt, viscous):
+        """SSP-RK2 from U over dt; a new array."""
+        s, U1 = self.s, self._U1
+        out = np.empty_like(U)
+        s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                  # U1 = U + dt L(U)
+        return s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous)    # (U + U1 + dt L(U1)) / 2
 
 
 class IMEX(_Base):
@@ -103,12 +126,41 @@ class IMEX(_Base):
             U = U.copy()
         U = self._relax(U, t, h)
         U = self._viscous(U, h)
-        U = self._rk3(U, t, dt, viscous=False)
+        U = self._runge_kutta(U, t, dt, viscous=False)
         U = self._viscous(U, h)
         return self._relax(U, t + h, h)
 
 
-INTEGRATORS = {"explicit": Explicit, "imex": IMEX}
+class Auto(_Base):
+    """Explicit SSP-RK3 steps where they are stable, IMEX steps only where the viscous limit binds.
+
+    The step size is the advective one alone (as IMEX); each step is explicit when dt is within
+    the explicit viscous limit, otherwise IMEX. Both are the same SSP-RK3 for the hyperbolic part,
+    so a switch between steps costs nothing in accuracy. IMEX's viscous solver is built on first use.
+    """
+    name = "auto"
+    stages = 3
+
+    def __init__(self, scheme, cfl: float = 0.4):
+        super().__init__(scheme, cfl)
+        self.explicit = Explicit(scheme, cfl)
+        self._imex = None
+        self.imex_steps = 0
+
+    def limits(self, rate):
+        return (self.cfl / rate if rate > 0 else np.inf), np.inf
+
+    def step(self, U, t, dt):
+        vr = self.s.viscous_rate()
+        if vr == 0.0 or dt * vr <= VISC_STABLE:
+            return self.explicit.step(U, t, dt)
+        if self._imex is None:
+            self._imex = IMEX(self.s, self.cfl)
+        self.imex_steps += 1
+        return self._imex.step(U, t, dt)
+
+
+INTEGRATORS = {"auto": Auto, "explicit": Explicit, "explicit-rk2": ExplicitRK2, "imex": IMEX}
 
 
 def make_integrator(name: str, scheme, cfl: float = 0.4):

@@ -43,7 +43,9 @@ class Scheme:
             raise InputError(f"threads = {threads!r} is invalid; allowed: an integer >= 1")
         self.backend, self.threads = backend, threads
         self.fused = None
-        if backend == "numba":
+        # a 1D column (periodic, nx = 1) keeps the operator path: its dedicated column kernel is 7× faster
+        # there than the row-sweeping fused stage (measured at nz = 1024: 44 against 297 µs per stage)
+        if backend == "numba" and not (self.periodic and grid.nx == 1):
             from continuum.fv import kernels_fused
             self.fused = kernels_fused
         self._L = None

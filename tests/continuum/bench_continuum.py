@@ -115,7 +115,7 @@ def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
     return rows
 
 
-def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
+def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=30):
     """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved."""
     rows = []
     for n in sizes:
@@ -131,7 +131,7 @@ def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
         best = {k: math.inf for k in calls}
         for _ in range(rounds):
             for k, f in calls.items():
-                best[k] = min(best[k], _tmin(f, max(3, reps * 128 * 128 // (n * n))))
+                best[k] = min(best[k], _tmin(f, reps))
         sp = {k: n * n / t for k, t in best.items()}
         rows.append({"model": model, "n": n, "cell_steps_per_s": sp,
                      "fused_over_old": sp["fused"] / sp["operators (old path)"],
@@ -205,6 +205,52 @@ def speed_accuracy(case):
                              "err_jx": err["jx"],
                              "circulation": float(np.max(np.abs(sol.cycle_mean["psi"]))), "circulation_ref": psi_r})
     return rows, {"n": 192, "wall_s": ref.stats["wall_s"], "steps": ref.stats["steps"]}
+
+
+STUDY_GRID = 48
+STUDY_SCENES = [(model, gamma, R) for model in ("A", "B") for gamma in (1.2, 3.0) for R in (0.3, 10.0)]
+STUDY_SETTINGS = [("explicit", 0.2), ("explicit", 0.4), ("explicit", 0.8), ("explicit-rk2", 0.4),
+                  ("explicit-rk2", 0.8), ("imex", 0.2), ("imex", 0.4), ("imex", 0.8), ("auto", 0.4), ("auto", 0.8)]
+
+
+def _timed_solve(case, model, integrator, cfl, ov, n=STUDY_GRID, cycles=2):
+    o = dict(ov, **{"continuum.cfl": cfl, "continuum.phase_bins": 16})
+    c0 = time.process_time()
+    try:
+        sol = solve_case(case, model, nx=n, nz=n, cycles=cycles, average_cycles=1, integrator=integrator,
+                         overrides=o)
+    except SolverBlowUp as e:
+        return None, {"cpu_s": time.process_time() - c0, "failure": str(e)[:120]}
+    return sol, {"cpu_s": time.process_time() - c0, "wall_s": sol.stats["wall_s"], "steps": sol.stats["steps"],
+                 "visc_limited_steps": sol.stats["visc_limited_steps"]}
+
+
+def integrator_study(case, scenes=STUDY_SCENES, settings=STUDY_SETTINGS):
+    """Time-integration error against cost: each (model, Γ, R) at 48², 2 periods, vs explicit at CFL 0.05.
+
+    The grid is the same for all runs of a scene, so the error is the integrator's alone (the
+    spatial error, the same for every setting, is the speed_accuracy section's subject).
+    Cost is process CPU time (one core; the machine is shared).
+    """
+    rows = []
+    for model, gamma, R in scenes:
+        ov = {"drive.gamma": gamma, "continuum.R": R}
+        ref, ref_cost = _timed_solve(case, model, "explicit", 0.05, ov)
+        if ref is None:
+            rows.append({"model": model, "gamma": gamma, "R": R, "reference_failure": ref_cost["failure"]})
+            continue
+        psi_ref = float(np.max(np.abs(ref.cycle_mean["psi"])))
+        for integ, cfl in settings:
+            sol, cost = _timed_solve(case, model, integ, cfl, ov)
+            row = {"model": model, "gamma": gamma, "R": R, "integrator": integ, "cfl": cfl, **cost,
+                   "reference_cpu_s": ref_cost["cpu_s"]}
+            if sol is not None:
+                for var in ("rho", "jz", "jx"):
+                    r = ref.phase[var]
+                    row[f"err_{var}"] = float(np.mean(np.abs(sol.phase[var] - r)) / np.mean(np.abs(r)))
+                row["err_psi"] = abs(float(np.max(np.abs(sol.cycle_mean["psi"]))) - psi_ref) / psi_ref
+            rows.append(row)
+    return rows
 
 
 def largest_stable_dt(case, integrator, n=24, cycles=1.0, lo=1e-3, hi=0.3, iters=6):
@@ -365,10 +411,13 @@ def test_bench_continuum():
     case = load_case(REF)
     t0 = time.perf_counter()
     res = speed_side_by_side(case)
+    study = integrator_study(case)
+    for r in study:
+        print(r)
     sa, sa_ref = speed_accuracy(case)
     smap = stability_map(case)
-    res.update({"speed_accuracy": sa, "speed_accuracy_ref": sa_ref, "stability_map": smap,
-                "bench_wall_s": time.perf_counter() - t0})
+    res.update({"integrator_study": study, "speed_accuracy": sa, "speed_accuracy_ref": sa_ref,
+                "stability_map": smap, "bench_wall_s": time.perf_counter() - t0})
     OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
     OUT_JSON.write_text(json.dumps(res, indent=2) + "\n")
     FIG.mkdir(parents=True, exist_ok=True)

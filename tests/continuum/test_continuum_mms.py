@@ -4,12 +4,12 @@ import pytest
 from continuum.verification.mms import observed_orders, run_mms
 
 
-@pytest.mark.parametrize("integrator,chi", [("explicit", 0.5), ("imex", 0.5), ("imex", 0.0)])
+@pytest.mark.parametrize("integrator,chi", [("explicit", 0.5), ("explicit-rk2", 0.5), ("imex", 0.5), ("imex", 0.0)])
 def test_mms_second_order(integrator, chi):
     # χ = 0.5 exercises the mixed-derivative term (sparse-LU IMEX), χ = 0 the sine-transform IMEX
     errs = [run_mms(n, integrator, t_end=0.25, chi=chi)["L1"] for n in (8, 16, 32)]
     orders = observed_orders(errs)
-    assert min(orders) >= 1.9, (errs, orders)
+    assert all(o >= 1.9 for o in orders), (errs, orders)  # (min() would pass a NaN from a blown-up run)
 
 
 @pytest.mark.slow
@@ -18,7 +18,7 @@ def test_mms_second_order_fine(integrator):
     res = [run_mms(n, integrator, t_end=0.5) for n in (16, 32, 64)]
     for norm in ("L1", "L2"):
         orders = observed_orders([r[norm] for r in res])
-        assert min(orders) >= 1.9, (norm, orders)
+        assert all(o >= 1.9 for o in orders), (norm, orders)
 
 
 def test_numba_and_numpy_kernels_agree():
