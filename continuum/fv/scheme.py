@@ -5,7 +5,7 @@ State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell a
 (+ the explicit viscous term when asked); `rhs` evaluates L alone. Backends:
 
 - "numba": the fused stage (`kernels_fused`, one compiled pass per stage; rows on `threads`
-  cores with prange when threads > 1);
+  cores with prange when threads > 1, default from the environment variable GRANCONV_THREADS);
 - "numba-ops": the operators one by one (`kernels_numba`) and numpy for the RK combination
   (the former path, kept for the benchmark);
 - "numpy": the straightforward reference (`kernels_numpy`).
@@ -13,6 +13,7 @@ State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell a
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -26,7 +27,7 @@ BAD = {1: "NaN/inf in the state", 2: "density rho <= 0", 3: "density rho >= 1/b 
 
 
 class Scheme:
-    def __init__(self, model, grid, periodic: bool = False, backend: str = "numba", threads: int = 1):
+    def __init__(self, model, grid, periodic: bool = False, backend: str = "numba", threads: int | None = None):
         if not periodic and grid.nx < 3:
             raise InputError(f"continuum.nx = {grid.nx} is too small for side walls; allowed: nx >= 3 (or periodic x)")
         if grid.nz < 3:
@@ -39,15 +40,15 @@ class Scheme:
             self.k = kernels_numpy.NumpyKernels(model.eos)
         else:
             raise InputError(f"backend = {backend!r} is invalid; allowed: {', '.join(map(repr, BACKENDS))}")
+        if threads is None:  # one run on several cores: GRANCONV_THREADS=2 (sweeps run one process per core)
+            text = os.environ.get("GRANCONV_THREADS", "1")
+            threads = int(text) if text.isdigit() else -1
         if not (isinstance(threads, int) and threads >= 1):
-            raise InputError(f"threads = {threads!r} is invalid; allowed: an integer >= 1")
+            raise InputError(f"threads (GRANCONV_THREADS) = {threads!r} is invalid; allowed: an integer >= 1")
         self.backend, self.threads = backend, threads
-        self.fused = None
         # a 1D column (periodic, nx = 1) keeps the operator path: its dedicated column kernel is 7× faster
         # there than the row-sweeping fused stage (measured at nz = 1024: 44 against 297 µs per stage)
-        if backend == "numba" and not (self.periodic and grid.nx == 1):
-            from continuum.fv import kernels_fused
-            self.fused = kernels_fused
+        self.fused = backend == "numba" and not (self.periodic and grid.nx == 1)
         self._L = None
         self._no_src = np.zeros((3, 1, 1))
         self.p = np.asarray(model.eos_params, dtype=np.float64)
@@ -78,12 +79,13 @@ class Scheme:
     def stage(self, U0: np.ndarray, Us: np.ndarray, out: np.ndarray, t: float, dt: float,
               a: float, b: float, d: float, viscous: bool) -> np.ndarray:
         """out = (a·U0 + b·(Us + dt·L(Us, t))) / d, one Runge–Kutta stage (out must not alias Us)."""
-        if self.fused is None:
+        if not self.fused:
             if self._L is None:
                 self._L = np.empty_like(Us)
             L = self.rhs(Us, t, self._L, viscous)
             np.divide(a * U0 + b * (Us + dt * L), d, out=out)
             return out
+        from continuum.fv import kernels_fused as kf
         g, m = self.grid, self.model
         ax, az = m.body_force(t)
         nu = m.nu if viscous else 0.0
@@ -99,9 +101,9 @@ class Scheme:
         if self.threads > 1:
             import numba
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-            self.fused.fused_stage_rows(*args, min(self.threads, g.nz // 4 or 1))
+            kf.fused_stage_rows(*args, min(self.threads, g.nz // 4 or 1))
         else:
-            self.fused.fused_stage(*args)
+            kf.fused_stage(*args)
         self.rhs_calls += 1
         return out
 
@@ -116,8 +118,9 @@ class Scheme:
     # ------------------------------------------------------------------ checks
     def scan(self, U: np.ndarray) -> tuple[float, int, int, int]:
         """(advective rate Σ(|v|+c)/h, k, i of its max, bad code) — see `BAD`."""
-        if self.fused is not None:
-            r, k, i, code = self.fused.scan_state(self.k.eos, U, self.p, self.rmax, self.idx, self.idz)
+        if self.fused:
+            from continuum.fv.kernels_fused import scan_state
+            r, k, i, code = scan_state(self.k.eos, U, self.p, self.rmax, self.idx, self.idz)
             return float(r), int(k), int(i), int(code)
         with np.errstate(all="ignore"):
             self.k.primitives(U[0], U[1], U[2], self.u, self.w, self.c, self.p)

@@ -28,7 +28,7 @@ def case():
 @pytest.mark.parametrize("integrator", ["explicit", "imex"])
 def test_mass_conserved_to_1e12(case, integrator):
     sol = solve_case(case, "A", nx=24, nz=24, cycles=8, average_cycles=1, integrator=integrator,
-                     overrides={"continuum.phase_bins": 4, "continuum.perturbation": 0.05})
+                     overrides={"continuum.phase_bins": 4, "continuum.perturbation": 0.05, "continuum.cfl": 0.4})
     assert sol.stats["steps"] > 2500
     # no systematic drift: over thousands of steps the mass stays at round-off, far below 1e-12
     assert sol.stats["mass_drift_max"] < 5e-14
