@@ -181,7 +181,7 @@ def startup(model="A", repeats=3):
 
 def speed_accuracy(case):
     """Error against the finest run (192², explicit) vs wall time, first cycle of the paper case at Γ = 1.2."""
-    kw = dict(cycles=1, average_cycles=1, overrides={"continuum.phase_bins": 16})
+    kw = dict(cycles=1, average_cycles=1, converge="off", overrides={"continuum.phase_bins": 16})
     ref = solve_case(case, "A", nx=192, nz=192, integrator="explicit", **kw)
 
     def restrict(f, n):
@@ -194,7 +194,8 @@ def speed_accuracy(case):
         for n in (24, 48, 96):
             for cfl in ((0.4,) if integ == "explicit" else (0.4, 0.8)):
                 o = dict(kw["overrides"], **{"continuum.cfl": cfl})
-                sol = solve_case(case, "A", nx=n, nz=n, integrator=integ, cycles=1, average_cycles=1, overrides=o)
+                sol = solve_case(case, "A", nx=n, nz=n, integrator=integ, cycles=1, average_cycles=1, converge="off",
+                                 overrides=o)
                 err = {}
                 for var in ("rho", "jz", "jx"):
                     r = restrict(ref.phase[var], n)
@@ -218,7 +219,7 @@ def _timed_solve(case, model, integrator, cfl, ov, n=STUDY_GRID, cycles=2):
     c0 = time.process_time()
     try:
         sol = solve_case(case, model, nx=n, nz=n, cycles=cycles, average_cycles=1, integrator=integrator,
-                         overrides=o)
+                         overrides=o, converge="off")
     except SolverBlowUp as e:
         return None, {"cpu_s": time.process_time() - c0, "failure": str(e)[:120]}
     return sol, {"cpu_s": time.process_time() - c0, "wall_s": sol.stats["wall_s"], "steps": sol.stats["steps"],
