@@ -16,6 +16,11 @@ Two things stand in the way, and `kernel_eos` removes both:
    is not cached itself: it is compiled only when a kernel is, and a kernel loaded from the cache
    carries the law's code inside it.
 
+3. A cache index is one pickle per kernel, holding every law it was compiled for, and numba
+   unpickles it before checking whether it is stale: one entry naming a law that no longer
+   exists (a renamed or deleted function) would make the kernel fail to load in every process.
+   `tolerant_cache` makes such an index count as empty: the kernel recompiles and rewrites it.
+
 Alternatives measured (one process each, 1e6 cells): a first-class function-pointer argument
 (`types.FunctionType`) caches fine but is an indirect call per evaluation, 3.0–5.6 ns against
 1.3–1.9 ns inlined, and blocks vectorisation; a closure per law (the former `build`) cannot be
@@ -27,6 +32,7 @@ import hashlib
 import inspect
 
 import numba
+from numba.core.caching import IndexDataCacheFile
 from numba.core.dispatcher import Dispatcher
 
 _FOR_KERNELS: dict = {}
@@ -53,3 +59,17 @@ def kernel_eos(eos):
         _FOR_KERNELS[py_func] = jitted
     Dispatcher._memo[jitted._MemoMixin__uuid] = jitted  # unpickled index keys resolve to this dispatcher
     return jitted
+
+
+class _TolerantIndex(IndexDataCacheFile):
+    def _load_index(self):
+        try:
+            return super()._load_index()
+        except Exception:  # noqa: BLE001 — an entry that cannot be unpickled (a law gone): start afresh
+            return {}
+
+
+def tolerant_cache(kernel):
+    """`kernel` (a cache=True dispatcher) treats an index it cannot read as empty (see the module doc)."""
+    kernel._cache._cache_file.__class__ = _TolerantIndex
+    return kernel

@@ -24,6 +24,8 @@ import math
 import numba
 import numpy as np
 
+from continuum.fv.jit import tolerant_cache
+
 # contract: a·b + c may become one fused multiply-add (differences of round-off size only)
 _FM = {"contract"}
 _OPTS = dict(cache=True, error_model="numpy", boundscheck=False, fastmath=_FM)
@@ -320,3 +322,7 @@ def scan_state(eos, U, p, rmax, idx, idz):
                 kb = k
                 ib = i
     return best, kb, ib, 0
+
+
+for _kernel in (fused_stage, fused_stage_rows, scan_state):
+    tolerant_cache(_kernel)

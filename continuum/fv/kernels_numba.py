@@ -22,7 +22,7 @@ import math
 import numba
 import numpy as np
 
-from continuum.fv.jit import kernel_eos
+from continuum.fv.jit import kernel_eos, tolerant_cache
 
 
 @numba.njit(inline="always")
@@ -338,6 +338,10 @@ def scan(r, u, w, c, p, rmax, idx, idz):
                 ib = i
     return best, kb, ib, 0
 
+
+
+for _kernel in (primitives, hyperbolic, hyperbolic_column, viscous, scan):
+    tolerant_cache(_kernel)
 
 class NumbaKernels:
     """The compiled kernels bound to one pressure law (same interface as `NumpyKernels`)."""

@@ -26,7 +26,7 @@ PROBE = textwrap.dedent("""
     from continuum.models.model_a import eos as eos_isothermal
     r = np.full((4, 5), 0.5); z = np.zeros((4, 5)); u, w, c = z.copy(), z.copy(), z.copy()
     out = {}
-    for name, law in (("isothermal", eos_isothermal), ("new_law", law_c.eos)):
+    for name, law in (("isothermal", eos_isothermal), ("new_law", getattr(law_c, sys.argv[2]))):
         kn.primitives(kn.kernel_eos(law), r, z, z, u, w, c, np.array([2.0, 0.5]))
         out[name] = float(c[0, 0])
     st = kn.primitives.stats
@@ -42,11 +42,11 @@ LAW_C = textwrap.dedent("""
 """)
 
 
-def _probe(tmp_path):
+def _probe(tmp_path, law="eos"):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    res = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path)], env=env, capture_output=True, text=True,
-                         timeout=600)
+    res = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path), law], env=env, capture_output=True,
+                         text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -107,3 +107,13 @@ def test_fused_scan_matches_the_operator_scan():
         V = U.copy()
         V[0, k, i] = value
         assert fused.scan(V)[1:] == (k, i, code) == ops.scan(V)[1:]
+
+
+def test_a_law_that_no_longer_exists_does_not_break_the_cache(tmp_path):
+    """A plain-function law is pickled by name into the kernel's cache index; once that name is gone,
+    numba could not read the index at all — the kernels must then recompile, not fail."""
+    (tmp_path / "law_c.py").write_text("def eos(rho, p):\n    return p[0] * rho, p[0]\n")
+    _probe(tmp_path)
+    (tmp_path / "law_c.py").write_text("def renamed(rho, p):\n    return p[0] * rho, p[0]\n")
+    again = _probe(tmp_path, law="renamed")
+    assert abs(again["c"]["new_law"] - 2.0 ** 0.5) < 1e-14
