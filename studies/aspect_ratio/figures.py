@@ -5,8 +5,8 @@
     python -m studies.aspect_ratio.figures --runs runs/aspect runs/aspect_b --out OUT
 
 writes OUT/aspect_vertical.png, aspect_horizontal.png, aspect_sensitivity.png (when the sensitivity
-runs are given), aspect_trends.png, aspect_results.json (every measurement) and aspect_tables.md
-(the tables docs/model_b.md quotes). Nothing is written anywhere else.
+runs are given), aspect_trends.png and aspect_results.json (every measurement), and prints the
+tables docs/model_b.md quotes (markdown). Nothing is written anywhere else.
 """
 from __future__ import annotations
 
@@ -145,7 +145,7 @@ def make_figures(res: list[dict], out: Path) -> list[Path]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m studies.aspect_ratio.figures", description=__doc__.splitlines()[0])
     p.add_argument("--runs", nargs="+", required=True, help="output directories of the study's sweeps")
-    p.add_argument("--out", required=True, help="directory for the figures, aspect_results.json, aspect_tables.md")
+    p.add_argument("--out", required=True, help="directory for the figures and aspect_results.json")
     a = p.parse_args(argv)
     res = measure_all([Path(d) for d in a.runs])
     if not res:
@@ -155,10 +155,7 @@ def main(argv=None) -> int:
     for path in make_figures(res, out):
         print(f"wrote {path}", file=sys.stderr)
     write_json_atomic(out / "aspect_results.json", {"runs": res})
-    text = tables(res)
-    with atomic_path(out / "aspect_tables.md") as tmp:
-        tmp.write_text(text)
-    print(text)
+    print(tables(res))
     return 0
 
 

@@ -3,7 +3,7 @@ sensitivity_b.toml or quick.toml left in its case directories.
 
 Rolls come from the one roll finder, `compare.comparison.rolls.find_rolls` (local extrema of the
 cycle-averaged stream function ψ that stand out of the cycle-to-cycle noise by the family-wise k σψ,
-with a prominence and a floor of 2 % of max|ψ|). The field numbers are summaries of ψ and of the
+in value and in prominence). The field numbers are summaries of ψ and of the
 mass flux: circulation max|ψ|, |ψ|-weighted height and wall distance, share of |ψ| in the top half,
 |j|²-weighted height, the bulk ratio (largest |ψ| further than one box height H from both side walls
 over max|ψ|), the bed surface and, for model B, the top of the locked rows (row-mean ρ within 0.005

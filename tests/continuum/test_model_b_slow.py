@@ -63,7 +63,7 @@ def test_aspect_sweep_cheap(tmp_path):
         # rolls come in mirror pairs of opposite sense in these left-right symmetric boxes
         assert m["n_ccw"] >= 1 and m["n_cw"] >= 1, r["name"]
     assert (fig / "aspect_vertical.png").stat().st_size > 10000
-    assert "### Vertical aspect ratio" in (fig / "aspect_tables.md").read_text()
+    assert "### Vertical aspect ratio" in figures.stdout
     again = run_cli("sweep", sweep, "--out", out, "--workers", "1", timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
     state = json.loads((out / "sweep_state.json").read_text())
