@@ -1,8 +1,9 @@
 """Three fit methods on the same DEM fields: constitutive, equation (momentum residual), forward.
 
-    PYTHONPATH=. python studies/fit_methods/compare_methods.py CASE.toml FIELDS.h5 [MORE.h5 ...]
+    PYTHONPATH=. python studies/fit_methods/compare_methods.py CASE.toml FIELDS.h5 [MORE.h5 ...] \\
+        --json docs/bench/fit_methods_dem.json --figure docs/figures/compare_fit_methods_dem.png
 
-Writes docs/bench/fit_methods_dem.json and docs/figures/compare_fit_methods_dem.png: the measured
+Writes the results JSON (--json) and the figure (--figure), nowhere else: the measured
 pressure against density with the fitted laws, T(φ), b(φ) and the fraction of variance explained
 per phase bin, the pressure relation's residual map, and each method's misfit and CPU cost.
 The forward fit is attempted on the case grid and recorded as not run when the solver refuses it.
@@ -25,7 +26,6 @@ from compare.fit.common import case_value, default_free
 from compare.fit.constitutive import fit_constitutive
 from compare.fit.equation import fit_equation
 
-ROOT = Path(__file__).resolve().parents[2]
 FREE = {"A": ("T", "R", "b"), "B": default_free("B")}
 
 
@@ -160,16 +160,25 @@ def plot(res, fs, path):
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    out = ROOT / "docs" / "bench" / "fit_methods_dem.json"
-    if argv[:1] == ["--plot-only"]:  # redraw from the stored results
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python studies/fit_methods/compare_methods.py", description=__doc__.splitlines()[0])
+    ap.add_argument("case", nargs="?", help="case TOML of the DEM runs")
+    ap.add_argument("fields", nargs="*", help="fields.h5 of the runs (seeds)")
+    ap.add_argument("--json", required=True, help="results JSON (e.g. docs/bench/fit_methods_dem.json)")
+    ap.add_argument("--figure", required=True, help="figure PNG (e.g. docs/figures/compare_fit_methods_dem.png)")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the figure from the stored --json results")
+    a = ap.parse_args(argv)
+    out = Path(a.json)
+    if a.plot_only:
         res = json.loads(out.read_text())
-        plot(res, read_fields(res["fields"][0]), ROOT / "docs" / "figures" / "compare_fit_methods_dem.png")
+        plot(res, read_fields(res["fields"][0]), Path(a.figure))
         return 0
-    case_path, paths = argv[0], argv[1:]
-    res = run(case_path, paths)
+    if not a.case or not a.fields:
+        ap.error("give CASE.toml and at least one FIELDS.h5 (or --plot-only)")
+    res = run(a.case, a.fields)
     write_json_atomic(out, res)
-    plot(res, read_fields(paths[0]), ROOT / "docs" / "figures" / "compare_fit_methods_dem.png")
+    plot(res, read_fields(a.fields[0]), Path(a.figure))
     return 0
 
 
