@@ -18,22 +18,9 @@ from compare.fit.equation import fit_equation
 from granconv.fields import Grid, read_fields
 
 from tests.helpers.cli import assert_one_line_error, run_cli
-from tests.helpers.synthetic_fields import small_case, write_case_toml, write_fields
+from tests.helpers.synthetic_fields import small_case, twin_case, write_case_toml, write_fields
 from tests.helpers.standin_model import standin_model_a
 
-U5 = 9.81 / (2 * np.pi * 5.0) ** 2 * 1000  # one paper length unit at 5 Hz, in mm
-
-
-def twin_case(n=10, cycles=4, gamma=1.2, **over):
-    """A 4 × 4 (paper units) box at 5 Hz: small enough for a 10 × 10 grid to resolve the Stokes layer at R = 1."""
-    sec = {"drive": {"gamma": gamma, "frequency_hz": 5.0},
-           "box": {"width_mm": 4 * U5, "height_mm": 4 * U5, "gap_mm": 1.2},
-           "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
-                         "average_cycles": 2, "converge": "off"},
-           "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
-    for k, v in over.items():
-        sec[k] = {**sec[k], **v}
-    return small_case(**sec)
 
 
 def _standin_file(path, T, R, gamma=1.2, noise=0.0, seed=0):

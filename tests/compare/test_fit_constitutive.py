@@ -11,21 +11,8 @@ from compare.fit.constitutive import fit_constitutive, model_stress
 from granconv.fields import Grid, read_fields
 
 from tests.helpers.cli import assert_one_line_error, run_cli
-from tests.helpers.synthetic_fields import small_case, write_case_toml, write_fields
+from tests.helpers.synthetic_fields import small_case, twin_case, write_case_toml, write_fields
 
-U5 = 9.81 / (2 * np.pi * 5.0) ** 2 * 1000  # one paper length unit at 5 Hz, in mm
-
-
-def twin_case(n=10, cycles=4, gamma=1.2, **over):
-    """A 4 × 4 (paper units) box at 5 Hz on a 10 × 10 grid (as the other fit twins)."""
-    sec = {"drive": {"gamma": gamma, "frequency_hz": 5.0},
-           "box": {"width_mm": 4 * U5, "height_mm": 4 * U5, "gap_mm": 1.2},
-           "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
-                         "average_cycles": 2, "converge": "off"},
-           "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
-    for k, v in over.items():
-        sec[k] = {**sec[k], **v}
-    return small_case(**sec)
 
 
 @pytest.mark.parametrize("model,truth", [("A", {"T": 10.0, "R": 1.0, "b": 0.5, "chi": 0.5}),

@@ -91,3 +91,18 @@ def write_roll_bed(path, case, grid, *, n_rolls=2, amp=0.05, err=0.0, seed=0, st
                  "jz": cm["jz"][None] + 0.2 * osc * np.ones_like(jz)}
     write_fields(path, grid, cm, stderr=stderr, phase=phase, phases=ph, case=case, stage=stage,
                  input_hash=f"{stage}-{seed}-{n_rolls}-{shift}")
+
+
+U5 = 9.81 / (2 * np.pi * 5.0) ** 2 * 1000  # one paper length unit at 5 Hz, in mm
+
+
+def twin_case(n=10, cycles=4, gamma=1.2, **over):
+    """The fit twins' case: a 4 × 4 (paper units) box at 5 Hz, small enough for a 10 × 10 grid to resolve the Stokes layer at R = 1."""
+    sec = {"drive": {"gamma": gamma, "frequency_hz": 5.0},
+           "box": {"width_mm": 4 * U5, "height_mm": 4 * U5, "gap_mm": 1.2},
+           "continuum": {"T": 10.0, "R": 1.0, "mean_density": 0.3, "nx": n, "nz": n, "cycles": cycles,
+                         "average_cycles": 2, "converge": "off"},
+           "model_b": {"c0_sq": 10.0, "mu": 1.0, "tau": 1.0, "rho_c": 0.6, "beta": 0.5}}
+    for k, v in over.items():
+        sec[k] = {**sec[k], **v}
+    return small_case(**sec)
