@@ -27,11 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run(args) -> int:
-    from coarse_grain.pipeline import run_cg
+def stage_from_args(args):
+    from coarse_grain.pipeline import CoarseGrainStage
 
-    out = run_cg(args.particles, args.out, kernel=args.kernel, width_d=args.width_d, nx=args.nx, nz=args.nz,
-                 phase_bins=args.phase_bins, transient_cycles=args.transient_cycles, force=args.force,
-                 progress=False if args.no_progress else None)
-    print(f"granconv cg: fields in {out} (+ {out.with_suffix('.xdmf').name})")
+    return CoarseGrainStage(args.particles, args.out, kernel=args.kernel, width_d=args.width_d, nx=args.nx,
+                            nz=args.nz, phase_bins=args.phase_bins, transient_cycles=args.transient_cycles)
+
+
+def main(args) -> int:
+    stage_from_args(args).run(force=args.force, progress=False if args.no_progress else None)
     return 0

@@ -12,17 +12,15 @@ two positions. Only one cycle of positions is ever held (for the drift pairs).
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from granconv.artifacts import atomic_h5, config_hash, set_aside, up_to_date
-from granconv.case import case_config, validate
+from granconv.case import validate
 from granconv.errors import InputError
-from granconv.fields import Grid, stream_function, vorticity, write_grid, write_var, write_xdmf
+from granconv.fields import Grid, stream_function, vorticity, write_grid, write_var, xdmf_text
+from granconv.stage import Inputs, Stage, Writer
 from granconv.units import Units
 
 from coarse_grain.contacts import NAMES as CONTACT_NAMES, ContactReader, contact_amounts
@@ -41,6 +39,7 @@ PB_OUT = ("rho", "jx", "jz", "sigma_xx", "sigma_xz", "sigma_zz")
 PHASE_BLOCKS = 10  # at most this many blocks of consecutive cycles with their own phase means (bootstrap over cycles)
 BLOCK_CYCLES = 6  # (even: a period-2 alternation cancels within a block) batch-means check of the standard errors when there are >= 4 blocks
 WALL_TOL_RADII = 1.0  # a centre may sit up to one radius beyond a wall (overlap) before it is an error
+CG_STAGE_VERSION = 1  # bump when the averaging changes the fields for the same particles and options
 
 
 @dataclass(frozen=True)
@@ -151,6 +150,14 @@ class _Accumulator:
         self.cycle_n = 0
 
 
+@dataclass
+class Averages:
+    """What one pass over the frames produced: the writer's input."""
+    acc: _Accumulator
+    drift: Moments
+    has_contacts: bool
+
+
 def _frame_quantities(f: np.ndarray, contact: np.ndarray | None) -> np.ndarray:
     """Per-frame [ρ, j, k, σᵏ, tr σᵏ (, σᶜ, tr σᶜ)] from the deposited (6, nz, nx) fields."""
     rho, jx, jz, kxx, kxz, kzz = f
@@ -177,32 +184,82 @@ def _clip_to_box(store: ParticleStore, k: int, pos: np.ndarray) -> np.ndarray:
     return np.clip(x, 0.0, store.width), np.clip(z, 0.0, store.height)
 
 
+class CoarseGrainStage(Stage):
+    """particles.h5 → fields.h5 (+ .xdmf); options default to the case recorded in particles.h5."""
+
+    name = "cg"
+    version = CG_STAGE_VERSION
+
+    def __init__(self, particles, out, *, kernel=None, width_d=None, nx=None, nz=None, phase_bins=None,
+                 transient_cycles=None, log=None):
+        super().__init__(log=log)
+        self.particles, self.out = Path(particles), Path(out)
+        self.requested = dict(kernel=kernel, width_d=width_d, nx=nx, nz=nz, phase_bins=phase_bins,
+                              transient_cycles=transient_cycles)
+
+    def outputs(self) -> list[Path]:
+        return [self.out, self.out.with_suffix(".xdmf")]
+
+    def declare(self) -> Inputs:
+        self.store = store = self.hold(ParticleStore(self.particles))
+        self.case = validate(store.case_config, source=str(self.particles))
+        self.options = resolve_options(self.case, **self.requested)
+        self.grid, self.diameter, self.width = check_geometry(store, self.case, self.options)
+        self.schedule = make_schedule(store.cycle, store.phase, store.time, self.options.transient_cycles,
+                                      self.options.phase_bins)
+        return Inputs(case=self.case, upstream={"particles": self.particles},
+                      settings={"options": asdict(self.options)})
+
+    def _compute(self) -> Averages:
+        store = self.store
+        contacts = (ContactReader(store.f, store.n_frames, store.ids_static(), store.path)
+                    if store.has_contacts else None)
+        bar = self.progress_bar(total=int(self.schedule.frames.size), desc="cg frames", unit="frame")
+        try:
+            return _stream(store, self.grid, self.options, self.width, self.schedule, contacts, bar)
+        finally:
+            bar.close()
+
+    def _write(self, avg: Averages, out: Writer) -> None:
+        with out.h5(self.out, attrs=self.field_attrs(avg)) as f:
+            write_fields(f, self.grid, self.options, self.schedule, avg)
+            out.text(self.out.with_suffix(".xdmf"), xdmf_text(f, self.out.name))
+
+    def field_attrs(self, avg: Averages) -> dict:
+        """Root attributes of fields.h5 beside the provenance: kernel, averaging, what was used."""
+        o, w, sched, store = self.options, self.width, self.schedule, self.store
+        return {
+            "kernel": o.kernel, "width_d": o.width_d, "width": w, "cutoff": cutoff(o.kernel, w),
+            "kernel_std": KERNEL_STD[o.kernel] * w, "grain_diameter": self.diameter,
+            "kernel_normalisation": "discrete: each particle's weights sum to 1/dA on the grid",
+            "wall_treatment": "mirror images (ghost cells folded back; normal momentum and xz flux odd)",
+            "density_floor": o.density_floor, "transient_cycles": o.transient_cycles, "phase_bins": o.phase_bins,
+            "n_cycles_used": int(avg.acc.cycles.n), "cycles_used_first": int(sched.cycles[0]),
+            "cycles_used_last": int(sched.cycles[-1]), "n_frames_used": int(sched.frames.size),
+            "frames_used_first": int(sched.frames[0]), "frames_used_last": int(sched.frames[-1]),
+            "frames_per_cycle": sched.frames_per_cycle,
+            "cycles_skipped_incomplete": np.array(sched.skipped_incomplete, dtype=np.int64),
+            "T_g_degrees_of_freedom": 2, "T_g_definition": "tr(sigma_kin)/(2 rho), in-plane components x and z",
+            "upstream_particles_input_hash": store.input_hash, "particles_file": str(store.path),
+            "n_grains": store.n, "slab_gap": store.gap,
+            "stderr": "standard error from cycle-to-cycle scatter of per-cycle means (cycles assumed independent)",
+            "contact_stress": "yes" if avg.has_contacts else "no (/contacts not in particles.h5)",
+            **Units(self.case["drive"]["frequency_hz"]).attrs(),
+        }
+
+    def _conclude(self, avg: Averages) -> None:
+        self.log(f"fields in {self.out} (+ {self.out.with_suffix('.xdmf').name})")
+
+
 def run_cg(particles: str | Path, out: str | Path, *, kernel=None, width_d=None, nx=None, nz=None,
            phase_bins=None, transient_cycles=None, force=False, progress=None, log=None) -> Path:
     """Coarse-grain a particles.h5 into fields.h5 (+ .xdmf). Returns the output path."""
-    log = log or (lambda m: print(m, file=sys.stderr))
-    out = Path(out)
-    with ParticleStore(particles) as store:
-        case = validate(store.case_config, source=str(particles))
-        o = resolve_options(case, kernel, width_d, nx, nz, phase_bins, transient_cycles)
-        grid, d, w = check_geometry(store, case, o)
-        sched = make_schedule(store.cycle, store.phase, store.time, o.transient_cycles, o.phase_bins)
-        input_hash = config_hash({"stage": "cg", "particles_input_hash": store.input_hash,
-                                  "options": asdict(o)})
-        if out.exists() and up_to_date(out, input_hash) and not force:
-            log(f"granconv cg: {out} is up to date (input_hash {input_hash[:12]}); skipped")
-            return out
-        contacts = (ContactReader(store.f, store.n_frames, store.ids_static(), store.path)
-                    if store.has_contacts else None)
-        result = _stream(store, grid, o, w, sched, contacts, progress)
-        if out.exists() and not up_to_date(out, input_hash):
-            set_aside(out, log=log)
-        _write(out, input_hash, case, store, grid, o, d, w, sched, result, contacts is not None)
-    write_xdmf(out)
-    return out
+    stage = CoarseGrainStage(particles, out, kernel=kernel, width_d=width_d, nx=nx, nz=nz, phase_bins=phase_bins,
+                             transient_cycles=transient_cycles, log=log)
+    return stage.run(force=force, progress=progress).outputs[0]
 
 
-def _stream(store, grid, o, w, sched, contacts, progress):
+def _stream(store, grid, o, w, sched, contacts, bar) -> Averages:
     from coarse_grain.kernels import Depositor  # numba: imported only when there is work to do
 
     dep = Depositor(grid, o.kernel, w, DEPOSIT)
@@ -228,11 +285,9 @@ def _stream(store, grid, o, w, sched, contacts, progress):
     drift = Moments((3, grid.nz, grid.nx))
     current = None
     bins = dict(zip(sched.frames.tolist(), sched.phase_bin.tolist()))
-    # progress None: tqdm decides (shown on a terminal only); False: never; True: always
-    bar = tqdm(sched.frames, desc="cg frames", unit="frame", file=sys.stderr, leave=False,
-               disable=None if progress is None else not progress)
-    for k in bar:
+    for k in sched.frames:
         k = int(k)
+        bar.update(1)
         fr = store.frame(k)
         if fr.cycle != current:
             if current is not None:
@@ -274,8 +329,124 @@ def _stream(store, grid, o, w, sched, contacts, progress):
                 drift.add(slot[0] / slot[1])
                 del drift_open[c0]
     acc.end_cycle()
-    bar.close()
-    return {"acc": acc, "drift": drift}
+    return Averages(acc, drift, contacts is not None)
+
+
+STRESS_UNITS = "solid fraction * (g/omega)^2 (stress / material density)"
+
+
+def write_fields(f, grid: Grid, o: Options, sched, avg: Averages) -> None:
+    """The shared field layout (granconv.fields) of one pass's averages into the open fields.h5."""
+    qi = {n: i for i, n in enumerate(Q_BASE + (Q_CONTACT if avg.has_contacts else ()))}
+    write_grid(f, grid)
+    vx, vz = _write_cycle_mean(f, grid, qi, o.density_floor, avg)
+    _write_stderr_check(f, qi, o.density_floor, avg.acc)
+    _write_phase(f, qi, o, avg)
+    if avg.drift.n >= 1:
+        _write_drift(f, grid, o.density_floor, sched, avg.drift, vx, vz)
+    f.attrs["n_drift_pairs"] = len(sched.pairs)
+
+
+def _write_cycle_mean(f, grid: Grid, qi: dict, floor: float, avg: Averages):
+    """Cycle means with their standard errors; returns the mean velocity (vx, vz)."""
+    mom = avg.acc.cycles
+    mean, se = mom.mean(), mom.stderr()
+    for n in ("rho", "jx", "jz"):
+        write_var(f, "cycle_mean", n, mean[qi[n]], stderr=se[qi[n]])
+    vx, vx_se = mom.ratio(qi["jx"], floor)
+    vz, vz_se = mom.ratio(qi["jz"], floor)
+    write_var(f, "cycle_mean", "vx", vx, stderr=vx_se)
+    write_var(f, "cycle_mean", "vz", vz, stderr=vz_se)
+    T, T_se = mom.ratio(qi["str"], floor, 0.5)
+    write_var(f, "cycle_mean", "T_g", T, stderr=T_se)
+    write_var(f, "cycle_mean", "p_kin", 0.5 * mean[qi["str"]], stderr=0.5 * se[qi["str"]])
+    for comp in ("xx", "xz", "zz"):
+        write_var(f, "cycle_mean", f"sigma_kin_{comp}", mean[qi["s" + comp]], stderr=se[qi["s" + comp]],
+                  attrs={"units": STRESS_UNITS, "long_name": f"kinetic stress {comp}, k - j j / rho per frame"})
+        write_var(f, "cycle_mean", f"momentum_flux_{comp}", mean[qi["k" + comp]], stderr=se[qi["k" + comp]],
+                  attrs={"units": STRESS_UNITS, "long_name": f"momentum flux sum V v v phi / gap, {comp}"})
+        if avg.has_contacts:
+            write_var(f, "cycle_mean", f"sigma_c_{comp}", mean[qi["c" + comp]], stderr=se[qi["c" + comp]],
+                      attrs={"units": STRESS_UNITS, "long_name": f"contact stress {comp} (compression positive)"})
+    if avg.has_contacts:
+        write_var(f, "cycle_mean", "p_c", 0.5 * mean[qi["ctr"]], stderr=0.5 * se[qi["ctr"]],
+                  attrs={"units": STRESS_UNITS})
+        _write_total_stress(f, "cycle_mean", qi, mean, se)
+    psi, div = stream_function(mean[qi["jx"]], mean[qi["jz"]], grid)
+    write_var(f, "cycle_mean", "psi", psi)
+    write_var(f, "cycle_mean", "vorticity", vorticity(vx, vz, grid))
+    f["cycle_mean"].attrs["psi_relative_divergence"] = div
+    f.attrs["psi_relative_divergence"] = div
+    f["cycle_mean"].attrs["averaging"] = "mean over whole cycles; v, T_g are ratios of means (mass weighted)"
+    return vx, vz
+
+
+def _write_stderr_check(f, qi: dict, floor: float, acc: _Accumulator) -> None:
+    """Ratio of batch-means (blocks of BLOCK_CYCLES cycles) to per-cycle standard errors: ≈ 1 when
+    cycles are independent, > 1 when they are correlated (then the *_stderr are too small)."""
+    if acc.blocks is None or acc.blocks.n < 4:
+        return
+    mom = acc.cycles
+    ok = mom.mean()[qi["rho"]] >= floor
+    for name, fi in (("rho", "rho"), ("vz", "jz"), ("vx", "jx")):
+        if name == "rho":
+            b, c = acc.blocks.stderr()[qi["rho"]], mom.stderr()[qi["rho"]]
+        else:
+            b, c = acc.blocks.ratio(qi[fi], floor)[1], mom.ratio(qi[fi], floor)[1]
+        good = ok & np.isfinite(b) & np.isfinite(c) & (c > 0)
+        ratio = float(np.median(b[good] / c[good])) if np.any(good) else float("nan")
+        f["cycle_mean"].attrs[f"stderr_block_ratio_{name}"] = ratio
+        f.attrs[f"stderr_block_ratio_{name}"] = ratio
+    f.attrs["stderr_block_cycles"] = BLOCK_CYCLES
+
+
+def _write_phase(f, qi: dict, o: Options, avg: Averages) -> None:
+    """Phase-bin means with standard errors (one frame per bin per cycle)."""
+    floor = o.density_floor
+    phases = 2 * np.pi * np.arange(o.phase_bins) / o.phase_bins
+    pm = [avg.acc.phase[b] for b in range(o.phase_bins)]
+    pmean = np.stack([m.mean() for m in pm])
+    pse = np.stack([m.stderr() for m in pm])
+    for i, n in enumerate(("rho", "jx", "jz")):
+        write_var(f, "phase", n, pmean[:, qi[n]], stderr=pse[:, qi[n]], phase=phases if i == 0 else None)
+    for name, fi, sc in (("vx", "jx", 1.0), ("vz", "jz", 1.0), ("T_g", "str", 0.5)):
+        r = [m.ratio(qi[fi], floor, sc) for m in pm]
+        write_var(f, "phase", name, np.stack([a for a, _ in r]), stderr=np.stack([b for _, b in r]))
+    write_var(f, "phase", "p_kin", 0.5 * pmean[:, qi["str"]], stderr=0.5 * pse[:, qi["str"]])
+    if avg.has_contacts:
+        write_var(f, "phase", "p_c", 0.5 * pmean[:, qi["ctr"]], stderr=0.5 * pse[:, qi["ctr"]],
+                  attrs={"units": STRESS_UNITS})
+        _write_total_stress(f, "phase", qi, pmean, pse, axis=1)
+    _write_phase_blocks(f, avg.acc, avg.has_contacts, STRESS_UNITS)
+    f["phase"].create_dataset("count", data=np.array([m.n for m in pm], float))
+    f["phase/count"].dims[0].attach_scale(f["phase/phase"])
+    f["phase"].attrs["averaging"] = "bin k centred on 2 pi k / N; one frame per bin per cycle"
+
+
+def _write_drift(f, grid: Grid, floor: float, sched, drift: Moments, vx, vz) -> None:
+    """The stroboscopic drift and how far it is from the Eulerian mean velocity."""
+    dm, dse = drift.mean(), drift.stderr()
+    for i, n in enumerate(("rho", "jx", "jz")):
+        write_var(f, "drift", n, dm[i], stderr=dse[i])
+    dvx, dvx_se = drift.ratio(1, floor)
+    dvz, dvz_se = drift.ratio(2, floor)
+    write_var(f, "drift", "vx", dvx, stderr=dvx_se)
+    write_var(f, "drift", "vz", dvz, stderr=dvz_se)
+    dpsi, ddiv = stream_function(dm[1], dm[2], grid)
+    write_var(f, "drift", "psi", dpsi)
+    g = f["drift"]
+    g.attrs["psi_relative_divergence"] = ddiv
+    g.attrs["definition"] = ("displacement of each grain between frames one cycle apart at equal phase, "
+                             "divided by 2 pi, kernel-averaged (mass weighted) at the midpoint of the two positions")
+    g.attrs["n_pairs"] = len(sched.pairs)
+    g.attrs["n_cycles"] = int(drift.n)
+    g.attrs["max_pair_time_error"] = sched.max_pair_time_error
+    both = np.isfinite(dvx) & np.isfinite(vx) & np.isfinite(dvz) & np.isfinite(vz)
+    if np.any(both):
+        diff = np.hypot(dvx - vx, dvz - vz)[both]
+        ref = np.hypot(vx, vz)[both]
+        g.attrs["rms_drift_minus_eulerian"] = float(np.sqrt(np.mean(diff**2)))
+        g.attrs["rms_eulerian"] = float(np.sqrt(np.mean(ref**2)))
 
 
 def _write_phase_blocks(f, acc, has_contacts, units) -> None:
@@ -299,131 +470,12 @@ def _write_phase_blocks(f, acc, has_contacts, units) -> None:
     g.attrs["layout"] = "(block, phase bin, nz, nx): means over the block's cycles, float32; blocks of consecutive cycles"
 
 
-def _put_total_stress(put, group, qi, mean, se, units, axis=0):
+def _write_total_stress(f, group, qi, mean, se, axis=0):
     """Total stress σ = σᵏ + σᶜ (sigma_xx/xz/zz, compression positive) and total pressure p = tr σ / 2."""
     take = (lambda a, n: a[qi[n]]) if axis == 0 else (lambda a, n: a[:, qi[n]])
     for comp in ("xx", "xz", "zz"):
-        put(group, f"sigma_{comp}", take(mean, "t" + comp), take(se, "t" + comp),
-            attrs={"units": units, "long_name": f"total stress {comp} = kinetic + contact (compression positive)"})
-    put(group, "p", 0.5 * take(mean, "ttr"), 0.5 * take(se, "ttr"),
-        attrs={"units": units, "long_name": "total pressure tr(sigma)/2 = p_kin + p_c (in-plane)"})
-
-
-def _write(out, input_hash, case, store, grid, o, d, w, sched, res, has_contacts):
-    acc, drift = res["acc"], res["drift"]
-    mom = acc.cycles
-    qi = {n: i for i, n in enumerate(Q_BASE + (Q_CONTACT if has_contacts else ()))}
-    floor = o.density_floor
-    mean, se = mom.mean(), mom.stderr()
-    units = Units(case["drive"]["frequency_hz"])
-    stress_units = "solid fraction * (g/omega)^2 (stress / material density)"
-    attrs = {
-        "kernel": o.kernel, "width_d": o.width_d, "width": w, "cutoff": cutoff(o.kernel, w),
-        "kernel_std": KERNEL_STD[o.kernel] * w, "grain_diameter": d,
-        "kernel_normalisation": "discrete: each particle's weights sum to 1/dA on the grid",
-        "wall_treatment": "mirror images (ghost cells folded back; normal momentum and xz flux odd)",
-        "density_floor": floor, "transient_cycles": o.transient_cycles, "phase_bins": o.phase_bins,
-        "n_cycles_used": int(mom.n), "cycles_used_first": int(sched.cycles[0]),
-        "cycles_used_last": int(sched.cycles[-1]), "n_frames_used": int(sched.frames.size),
-        "frames_used_first": int(sched.frames[0]), "frames_used_last": int(sched.frames[-1]),
-        "frames_per_cycle": sched.frames_per_cycle,
-        "cycles_skipped_incomplete": np.array(sched.skipped_incomplete, dtype=np.int64),
-        "T_g_degrees_of_freedom": 2, "T_g_definition": "tr(sigma_kin)/(2 rho), in-plane components x and z",
-        "upstream_particles_input_hash": store.input_hash, "particles_file": str(store.path),
-        "n_grains": store.n, "slab_gap": store.gap,
-        "stderr": "standard error from cycle-to-cycle scatter of per-cycle means (cycles assumed independent)",
-        "contact_stress": "yes" if has_contacts else "no (/contacts not in particles.h5)",
-        **units.attrs(),
-    }
-    with atomic_h5(out, input_hash=input_hash, case=case_config(case), stage="cg", extra_attrs=attrs) as f:
-        write_grid(f, grid)
-        def put(g, n, a, s=None, **kw):
-            write_var(f, g, n, a, stderr=s, **kw)
-
-        for n in ("rho", "jx", "jz"):
-            put("cycle_mean", n, mean[qi[n]], se[qi[n]])
-        vx, vx_se = mom.ratio(qi["jx"], floor)
-        vz, vz_se = mom.ratio(qi["jz"], floor)
-        put("cycle_mean", "vx", vx, vx_se)
-        put("cycle_mean", "vz", vz, vz_se)
-        T, T_se = mom.ratio(qi["str"], floor, 0.5)
-        put("cycle_mean", "T_g", T, T_se)
-        put("cycle_mean", "p_kin", 0.5 * mean[qi["str"]], 0.5 * se[qi["str"]])
-        for comp in ("xx", "xz", "zz"):
-            put("cycle_mean", f"sigma_kin_{comp}", mean[qi["s" + comp]], se[qi["s" + comp]],
-              attrs={"units": stress_units, "long_name": f"kinetic stress {comp}, k - j j / rho per frame"})
-            put("cycle_mean", f"momentum_flux_{comp}", mean[qi["k" + comp]], se[qi["k" + comp]],
-              attrs={"units": stress_units, "long_name": f"momentum flux sum V v v phi / gap, {comp}"})
-            if has_contacts:
-                put("cycle_mean", f"sigma_c_{comp}", mean[qi["c" + comp]], se[qi["c" + comp]],
-                  attrs={"units": stress_units, "long_name": f"contact stress {comp} (compression positive)"})
-        if has_contacts:
-            put("cycle_mean", "p_c", 0.5 * mean[qi["ctr"]], 0.5 * se[qi["ctr"]], attrs={"units": stress_units})
-            _put_total_stress(put, "cycle_mean", qi, mean, se, stress_units)
-        psi, div = stream_function(mean[qi["jx"]], mean[qi["jz"]], grid)
-        put("cycle_mean", "psi", psi)
-        put("cycle_mean", "vorticity", vorticity(vx, vz, grid))
-        f["cycle_mean"].attrs["psi_relative_divergence"] = div
-        f.attrs["psi_relative_divergence"] = div
-        f["cycle_mean"].attrs["averaging"] = "mean over whole cycles; v, T_g are ratios of means (mass weighted)"
-        if acc.blocks is not None and acc.blocks.n >= 4:
-            # ratio of batch-means (blocks of BLOCK_CYCLES cycles) to per-cycle standard errors: ≈ 1 when
-            # cycles are independent, > 1 when they are correlated (then the *_stderr are too small)
-            ok = mean[qi["rho"]] >= floor
-            for name, fi in (("rho", "rho"), ("vz", "jz"), ("vx", "jx")):
-                if name == "rho":
-                    b, c = acc.blocks.stderr()[qi["rho"]], se[qi["rho"]]
-                else:
-                    b, c = acc.blocks.ratio(qi[fi], floor)[1], mom.ratio(qi[fi], floor)[1]
-                good = ok & np.isfinite(b) & np.isfinite(c) & (c > 0)
-                ratio = float(np.median(b[good] / c[good])) if np.any(good) else float("nan")
-                f["cycle_mean"].attrs[f"stderr_block_ratio_{name}"] = ratio
-                f.attrs[f"stderr_block_ratio_{name}"] = ratio
-            f.attrs["stderr_block_cycles"] = BLOCK_CYCLES
-        # phase-resolved
-        phases = 2 * np.pi * np.arange(o.phase_bins) / o.phase_bins
-        pm = [acc.phase[b] for b in range(o.phase_bins)]
-        count = np.array([m.n for m in pm], float)
-        stackm = lambda fn: np.stack([fn(m) for m in pm])
-        pmean, pse = stackm(lambda m: m.mean()), stackm(lambda m: m.stderr())
-        first = True
-        for n in ("rho", "jx", "jz"):
-            put("phase", n, pmean[:, qi[n]], pse[:, qi[n]], phase=phases if first else None)
-            first = False
-        for name, fi, sc in (("vx", "jx", 1.0), ("vz", "jz", 1.0), ("T_g", "str", 0.5)):
-            r = [m.ratio(qi[fi], floor, sc) for m in pm]
-            put("phase", name, np.stack([a for a, _ in r]), np.stack([b for _, b in r]))
-        put("phase", "p_kin", 0.5 * pmean[:, qi["str"]], 0.5 * pse[:, qi["str"]])
-        if has_contacts:
-            put("phase", "p_c", 0.5 * pmean[:, qi["ctr"]], 0.5 * pse[:, qi["ctr"]], attrs={"units": stress_units})
-            _put_total_stress(put, "phase", qi, pmean[:, :], pse[:, :], stress_units, axis=1)
-        _write_phase_blocks(f, acc, has_contacts, stress_units)
-        f["phase"].create_dataset("count", data=count)
-        f["phase/count"].dims[0].attach_scale(f["phase/phase"])
-        f["phase"].attrs["averaging"] = "bin k centred on 2 pi k / N; one frame per bin per cycle"
-        # drift
-        if drift.n >= 1:
-            dm, dse = drift.mean(), drift.stderr()
-            put("drift", "rho", dm[0], dse[0])
-            put("drift", "jx", dm[1], dse[1])
-            put("drift", "jz", dm[2], dse[2])
-            dvx, dvx_se = drift.ratio(1, floor)
-            dvz, dvz_se = drift.ratio(2, floor)
-            put("drift", "vx", dvx, dvx_se)
-            put("drift", "vz", dvz, dvz_se)
-            dpsi, ddiv = stream_function(dm[1], dm[2], grid)
-            put("drift", "psi", dpsi)
-            g = f["drift"]
-            g.attrs["psi_relative_divergence"] = ddiv
-            g.attrs["definition"] = ("displacement of each grain between frames one cycle apart at equal phase, "
-                                     "divided by 2 pi, kernel-averaged (mass weighted) at the midpoint of the two positions")
-            g.attrs["n_pairs"] = len(sched.pairs)
-            g.attrs["n_cycles"] = int(drift.n)
-            g.attrs["max_pair_time_error"] = sched.max_pair_time_error
-            both = np.isfinite(dvx) & np.isfinite(vx) & np.isfinite(dvz) & np.isfinite(vz)
-            if np.any(both):
-                diff = np.hypot(dvx - vx, dvz - vz)[both]
-                ref = np.hypot(vx, vz)[both]
-                g.attrs["rms_drift_minus_eulerian"] = float(np.sqrt(np.mean(diff**2)))
-                g.attrs["rms_eulerian"] = float(np.sqrt(np.mean(ref**2)))
-        f.attrs["n_drift_pairs"] = len(sched.pairs)
+        write_var(f, group, f"sigma_{comp}", take(mean, "t" + comp), stderr=take(se, "t" + comp),
+                  attrs={"units": STRESS_UNITS,
+                         "long_name": f"total stress {comp} = kinetic + contact (compression positive)"})
+    write_var(f, group, "p", 0.5 * take(mean, "ttr"), stderr=0.5 * take(se, "ttr"),
+              attrs={"units": STRESS_UNITS, "long_name": "total pressure tr(sigma)/2 = p_kin + p_c (in-plane)"})

@@ -55,8 +55,8 @@ class Solution:
     def horizontally_uniform(self) -> bool:
         return bool(self.stats.get("horizontally_uniform", False))
 
-    def write(self, path, input_hash: str, case: dict) -> None:
-        """Write solution_X.h5 atomically in the layout of fields.h5 (granconv.fields)."""
+    def file_attrs(self, case: dict) -> dict:
+        """Root attributes of solution_X.h5 beside the provenance: units, model, solver, run statistics."""
         attrs = {k: v for k, v in case["derived"].items() if k.startswith("unit") or k in
                  ("frequency_hz", "g_m_per_s2")}
         attrs.update({
@@ -74,23 +74,31 @@ class Solution:
         attrs.update(convergence_attrs(self.convergence))
         for k, v in self.provenance.items():
             attrs[k] = v if isinstance(v, (str, int, float)) and not isinstance(v, bool) else canonical_json(v)
+        return attrs
+
+    def write_layout(self, f) -> None:
+        """The fields into an open HDF5 file, in the layout of fields.h5 (granconv.fields)."""
+        write_grid(f, self.grid)
+        for name, arr in self.cycle_mean.items():
+            write_var(f, "cycle_mean", name, arr, stderr=self.cycle_mean_stderr.get(name))
+        ph = self.phase["phase"]
+        for name, arr in self.phase.items():
+            if name != "phase":
+                write_var(f, "phase", name, arr, phase=ph)
+        tt = self.snapshots["time"]
+        for name, arr in self.snapshots.items():
+            if name != "time":
+                write_var(f, "snapshots", name, arr, time=tt)
+        f["snapshots"].attrs["phase"] = np.mod(tt, 2 * math.pi)
+        g = f.create_group("convergence")
+        for name, series in self.history.items():
+            g.create_dataset(name, data=np.asarray(series, np.float64))
+
+    def write(self, path, input_hash: str, case: dict) -> None:
+        """Write solution_X.h5 atomically outside the solve stage (twin data, studies)."""
         with atomic_h5(path, input_hash=input_hash, case=case_config(case), stage="solve",
-                       extra_attrs=attrs) as f:
-            write_grid(f, self.grid)
-            for name, arr in self.cycle_mean.items():
-                write_var(f, "cycle_mean", name, arr, stderr=self.cycle_mean_stderr.get(name))
-            ph = self.phase["phase"]
-            for name, arr in self.phase.items():
-                if name != "phase":
-                    write_var(f, "phase", name, arr, phase=ph)
-            tt = self.snapshots["time"]
-            for name, arr in self.snapshots.items():
-                if name != "time":
-                    write_var(f, "snapshots", name, arr, time=tt)
-            f["snapshots"].attrs["phase"] = np.mod(tt, 2 * math.pi)
-            g = f.create_group("convergence")
-            for name, series in self.history.items():
-                g.create_dataset(name, data=np.asarray(series, np.float64))
+                       extra_attrs=self.file_attrs(case)) as f:
+            self.write_layout(f)
 
 
 def convergence_attrs(conv: dict) -> dict:

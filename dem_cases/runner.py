@@ -16,7 +16,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,20 +156,16 @@ class LogWatcher:
 
 
 def run_liggghts(dem_dir: Path, deck_name: str, log_name: str, screen_name: str, p: RunPlan,
-                 total_mass: float, np_: int = 1, progress: bool = True) -> RunStats:
-    """Run the deck in `dem_dir`; raise InputError/LiggghtsError with the relevant log lines on failure."""
+                 total_mass: float, np_: int = 1, bar=None) -> RunStats:
+    """Run the deck in `dem_dir`; raise InputError/LiggghtsError with the relevant log lines on failure.
+
+    `bar` (a tqdm bar over vibration cycles, or None) follows the cycles done.
+    """
     exe = find_liggghts()
     cmd = command(exe, deck_name, log_name, np_)
     log = dem_dir / log_name
     log.unlink(missing_ok=True)
     watch = LogWatcher(log, p, total_mass)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        cols = shutil.get_terminal_size((80, 24)).columns or 80  # a pty without a size reports 0
-        bar = tqdm(total=p.cycles, unit="cycle", desc=f"DEM {p.frame} frame", disable=None, file=sys.stderr,
-                   ncols=min(cols, 100),
-                   bar_format="{l_bar}{bar}| {n:.0f}/{total} cycles [{elapsed}<{remaining}]")
     t0 = time.time()
     with open(dem_dir / screen_name, "w") as screen:
         proc = subprocess.Popen(cmd, cwd=dem_dir, stdout=screen, stderr=subprocess.STDOUT,
@@ -190,9 +185,6 @@ def run_liggghts(dem_dir: Path, deck_name: str, log_name: str, screen_name: str,
         except BaseException:
             _kill(proc)
             raise
-        finally:
-            if bar is not None:
-                bar.close()
         if proc.poll() is None:
             time.sleep(1.0)
             _kill(proc)

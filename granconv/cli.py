@@ -1,7 +1,9 @@
 """`granconv` command line: one subcommand per stage.
 
-Each stage module provides `add_arguments(parser)` and `run(args) -> int`; they
-are imported only when their subcommand runs, so `granconv --help` is instant.
+Each subcommand module provides `add_arguments(parser)` and `main(args) -> int`; a stage's
+module also `stage_from_args(args)` (a `granconv.stage.Stage`), which gives every stage the
+flag `--input-hash` (print the hash its output would carry; run nothing). Modules are
+imported only when their subcommand runs, so `granconv --help` is instant.
 Bad input (`InputError`) becomes one line on stderr and exit status 2; a solver
 blow-up (`SolverBlowUp`) one line and exit status 3; never a traceback.
 """
@@ -16,7 +18,7 @@ from granconv import __version__
 from granconv.errors import InputError, SolverBlowUp
 
 # name → (module, one-line help); the data walks down this list
-STAGES = [
+SUBCOMMANDS = [
     ("case", "granconv.case_cli", "validate a case file and print its geometry mapping and units"),
     ("dem", "dem_cases.cli", "run a LIGGGHTS vibrated bed from a case file; particles → H5MD particles.h5"),
     ("cg", "coarse_grain.cli", "coarse-grain particles.h5 → fields.h5 (rho, v, T_g, stress; mean, phase, drift)"),
@@ -40,12 +42,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="granconv", description="Granular-convection workbench: DEM vs continuum models A and B.")
     p.add_argument("--version", action="version", version=f"granconv {__version__}")
     sub = p.add_subparsers(dest="stage", metavar="STAGE", parser_class=_Parser)
-    for name, module, help_text in STAGES:
+    for name, module, help_text in SUBCOMMANDS:
         sp = sub.add_parser(name, help=help_text, description=help_text)
         sp.set_defaults(_module=module)
         if name == (sys.argv[1] if len(sys.argv) > 1 else None) or os.environ.get("GRANCONV_ALL_ARGS"):
             try:
-                importlib.import_module(module).add_arguments(sp)
+                mod = importlib.import_module(module)
+                mod.add_arguments(sp)
+                if hasattr(mod, "stage_from_args"):
+                    sp.add_argument("--input-hash", action="store_true",
+                                    help="print the input hash the output would carry and exit (runs nothing)")
             except ModuleNotFoundError as e:
                 if e.name and (e.name == module or module.startswith(e.name + ".")):
                     sp.set_defaults(_missing=True)
@@ -66,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"granconv: error: stage {args.stage!r} is not available in this build", file=sys.stderr)
         return 2
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        return _dispatch(importlib.import_module(args._module), args)
     except InputError as e:
         print(f"granconv: error: {e}", file=sys.stderr)
         return e.exit_code
@@ -76,6 +82,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("granconv: interrupted", file=sys.stderr)
         return 130
+
+
+def _dispatch(mod, args) -> int:
+    if getattr(args, "input_hash", False):
+        print(mod.stage_from_args(args).input_hash())
+        return 0
+    entry = getattr(mod, "main", None) or mod.run
+    return int(entry(args) or 0)
 
 
 if __name__ == "__main__":

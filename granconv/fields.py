@@ -23,7 +23,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from granconv.artifacts import open_artifact
+from granconv.artifacts import open_artifact, write_text_atomic
 from granconv.errors import InputError
 
 GROUPS = ("cycle_mean", "phase", "drift", "snapshots")
@@ -126,30 +126,33 @@ def write_var(f: h5py.File, group: str, name: str, data: np.ndarray, *,
             d.dims[i].attach_scale(scale)
 
 
+def xdmf_text(f: h5py.File, h5_name: str) -> str:
+    """XDMF 3 text describing the cycle-mean and drift fields of an open field file named `h5_name`."""
+    g = f["grid"]
+    nx, nz, dx, dz = int(g.attrs["nx"]), int(g.attrs["nz"]), float(g.attrs["dx"]), float(g.attrs["dz"])
+    grids = []
+    for group in ("cycle_mean", "drift"):
+        if group not in f:
+            continue
+        attrs = "".join(
+            f'<Attribute Name="{n}" Center="Cell"><DataItem Dimensions="{nz} {nx}" NumberType="Float" '
+            f'Precision="8" Format="HDF">{h5_name}:/{group}/{n}</DataItem></Attribute>'
+            for n, d in f[group].items() if d.shape == (nz, nx))
+        grids.append(
+            f'<Grid Name="{group}" GridType="Uniform"><Topology TopologyType="2DCoRectMesh" '
+            f'Dimensions="{nz + 1} {nx + 1}"/><Geometry GeometryType="ORIGIN_DXDY">'
+            f'<DataItem Dimensions="2" Format="XML">0 0</DataItem>'
+            f'<DataItem Dimensions="2" Format="XML">{dz} {dx}</DataItem></Geometry>{attrs}</Grid>')
+    return '<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>' + "".join(grids) + "</Domain></Xdmf>\n"
+
+
 def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None) -> Path:
-    """An XDMF sidecar so ParaView opens the cycle-mean and drift fields directly."""
+    """An XDMF sidecar so ParaView opens the cycle-mean and drift fields directly (written atomically)."""
     h5_path = Path(h5_path)
     xdmf_path = Path(xdmf_path) if xdmf_path else h5_path.with_suffix(".xdmf")
     with h5py.File(h5_path, "r") as f:
-        g = f["grid"]
-        nx, nz, dx, dz = int(g.attrs["nx"]), int(g.attrs["nz"]), float(g.attrs["dx"]), float(g.attrs["dz"])
-        grids = []
-        for group in ("cycle_mean", "drift"):
-            if group not in f:
-                continue
-            attrs = "".join(
-                f'<Attribute Name="{n}" Center="Cell"><DataItem Dimensions="{nz} {nx}" NumberType="Float" '
-                f'Precision="8" Format="HDF">{h5_path.name}:/{group}/{n}</DataItem></Attribute>'
-                for n, d in f[group].items() if d.shape == (nz, nx))
-            grids.append(
-                f'<Grid Name="{group}" GridType="Uniform"><Topology TopologyType="2DCoRectMesh" '
-                f'Dimensions="{nz + 1} {nx + 1}"/><Geometry GeometryType="ORIGIN_DXDY">'
-                f'<DataItem Dimensions="2" Format="XML">0 0</DataItem>'
-                f'<DataItem Dimensions="2" Format="XML">{dz} {dx}</DataItem></Geometry>{attrs}</Grid>')
-    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>' + "".join(grids) + "</Domain></Xdmf>\n")
-    tmp = xdmf_path.with_name("." + xdmf_path.name + ".part")
-    tmp.write_text(text)
-    tmp.replace(xdmf_path)
+        text = xdmf_text(f, h5_path.name)
+    write_text_atomic(xdmf_path, text)
     return xdmf_path
 
 

@@ -27,9 +27,10 @@ from dask.base import tokenize
 
 from granconv.artifacts import atomic_path, set_aside
 from granconv.case import case_config
+from granconv.case_toml import case_toml
 from granconv.errors import InputError
 
-from compare.sweep.file import SEED_STAGE, Sweep, case_toml
+from compare.sweep.file import SEED_STAGE, Sweep
 from compare.sweep.status import n_failed, table, write_state
 from compare.sweep.tasks import DEPENDS, OK, STAGES, StageCrash, kill_stale, run_stage
 

@@ -150,9 +150,9 @@ def _missing_module(cli_stage: str) -> str | None:
         return None  # another command runs the stages; it reports availability itself
     import importlib.util
 
-    from granconv.cli import STAGES as CLI_STAGES
+    from granconv.cli import SUBCOMMANDS
 
-    mod = dict((n, m) for n, m, _ in CLI_STAGES).get(cli_stage)
+    mod = dict((n, m) for n, m, _ in SUBCOMMANDS).get(cli_stage)
     try:
         return None if mod is None or importlib.util.find_spec(mod) is not None else mod
     except ModuleNotFoundError:

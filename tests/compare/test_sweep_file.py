@@ -7,7 +7,8 @@ import pytest
 
 from granconv.case import NAME_RE, case_config, validate
 from granconv.errors import InputError
-from compare.sweep.file import case_toml, load_sweep
+from compare.sweep.file import load_sweep
+from granconv.case_toml import case_toml
 
 from tests.helpers.cli import ROOT, run_cli
 

@@ -334,13 +334,14 @@ def test_dem_full_disk(sb, tiny_disk):
 def test_dem_truncated_dump(sb):
     """LIGGGHTS 'finished' but its dump is cut mid-frame: ingest refuses it, particles.h5 never appears."""
     from dem_cases import generate as gen
-    from dem_cases.cli import STATE, input_hash
+    from dem_cases.stage import STATE, DemStage
     from granconv.artifacts import write_json_atomic
 
     case = load_case(DEFAULT)
     dem = sb.run / "dem"
     dem.mkdir()
-    write_json_atomic(dem / STATE, {"input_hash": input_hash(case), "status": "liggghts_done", "np": 1, "stats": {}})
+    write_json_atomic(dem / STATE, {"input_hash": DemStage(case, sb.run).input_hash(), "status": "liggghts_done",
+                                    "np": 1, "stats": {}})
     n = case["derived"]["n_grains"]
     rows = "\n".join(f"{i} 1 0.01 0.0006 0.01 0 0 0 0.0005" for i in range(1, n // 2))
     (dem / gen.DUMP).write_text(f"ITEM: TIMESTEP\n1000\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n"

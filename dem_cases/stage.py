@@ -1,0 +1,228 @@
+"""The DEM stage: one case → a LIGGGHTS vibrated bed → CASE_DIR/particles.h5 (+ CASE_DIR/case.toml).
+
+    from dem_cases import run_dem
+    run_dem("case.toml", "runs/tiny")            # or a case dict; returns runs/tiny/particles.h5
+
+The lifecycle (`granconv.stage`) skips an up-to-date particles.h5, sets aside one made from
+other inputs and writes atomically. CASE_DIR/dem/ is the DEM's own scratch directory with its
+resume state (`run.json`): a run killed midway restarts the DEM cleanly, resumes a box-frame
+vibration from its newest complete restart file, or, if LIGGGHTS had finished, only re-ingests.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+from granconv import code_version
+from granconv.artifacts import canonical_json, write_json_atomic, write_text_atomic
+from granconv.case import case_config, load_case, units_of, validate
+from granconv.case_toml import case_toml
+from granconv.errors import InputError
+from granconv.stage import Inputs, Stage, Writer
+
+from dem_cases import generate as gen
+from dem_cases.dumpread import truncate_from_step
+from dem_cases.euler import EULER_DIR
+from dem_cases.ingest import ingest
+from dem_cases.params import plan
+from dem_cases.runner import _THERMO, find_liggghts, run_liggghts
+
+DEM_STAGE_VERSION = 1  # bump when the ingest or the run protocol changes the output
+STATE = "run.json"     # CASE_DIR/dem/run.json: input hash and status of the LIGGGHTS run
+
+
+def read_run_state(dem: Path) -> dict:
+    try:
+        return json.loads((dem / STATE).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def resume_point(dem: Path, p) -> int | None:
+    """The step of the newest restart file of an interrupted box-frame vibration that is surely complete.
+
+    LAMMPS writes restart files before the thermo line of the same step, so a restart at step R
+    is complete when the log shows a thermo step beyond R. Lab-frame runs never resume (the
+    wiggle phase of fix move/mesh restarts at its definition).
+    """
+    if p.frame != "box" or not (dem / gen.LOG).is_file():
+        return None
+    last = 0
+    for ln in (dem / gen.LOG).read_text(errors="replace").splitlines():
+        m = _THERMO.match(ln)
+        if m:
+            last = max(last, int(m.group(1)))
+    steps = []
+    for f in dem.glob("restart.*.bin"):
+        try:
+            steps.append(int(f.name.split(".")[1]))
+        except (IndexError, ValueError):
+            pass
+    ok = [s for s in steps if p.pre_steps < s < last and s < p.pre_steps + p.vib_steps]
+    return max(ok) if ok else None
+
+
+def _load(case) -> dict:
+    if isinstance(case, (str, os.PathLike)):
+        return load_case(case)
+    if isinstance(case, dict):
+        return validate(case_config(case), source="case")
+    raise InputError(f"dem: case = {case!r} is invalid; allowed: a case file path or a case dict")
+
+
+class DemStage(Stage):
+    """LIGGGHTS on one case; `np` (MPI ranks) and `keep_dumps` change how, not what: not hashed."""
+
+    name = "dem"
+    version = DEM_STAGE_VERSION
+
+    def __init__(self, case, out, *, np: int = 1, keep_dumps: bool = False, log=None):
+        super().__init__(log=log)
+        if isinstance(np, bool) or not isinstance(np, int) or not 1 <= np <= 256:
+            raise InputError(f"--np = {np} is invalid; allowed: an integer in [1, 256]")
+        self.case_source, self.out, self.np, self.keep_dumps = case, Path(out), np, keep_dumps
+        self.dem = self.out / "dem"
+
+    def outputs(self) -> list[Path]:
+        return [self.out / "particles.h5", self.out / "case.toml"]
+
+    def declare(self) -> Inputs:
+        self.case = _load(self.case_source)
+        self.plan = plan(self.case)
+        if self.case["run"]["euler_check"] and self.plan.frame != "box":
+            raise InputError(f"run.euler_check = true needs run.frame = \"box\" (got {self.plan.frame!r}): "
+                             f"LIGGGHTS's euler cells do not move with the lab-frame walls")
+        return Inputs(case=self.case, settings={"templates": gen.template_bundle()})
+
+    def _liggghts_done(self, st: dict) -> bool:
+        return (st.get("input_hash") == self.input_hash() and st.get("status") == "liggghts_done"
+                and (self.dem / gen.DUMP).is_file())
+
+    def _prepare(self) -> None:
+        if not self._liggghts_done(read_run_state(self.dem)):
+            find_liggghts()  # fail early, before anything is moved or written
+
+    def _compute(self) -> dict:
+        """LIGGGHTS run statistics (from run.json when a finished run is only re-ingested)."""
+        self.t_start = time.time()
+        st = read_run_state(self.dem)
+        if self._liggghts_done(st):
+            self.log(f"LIGGGHTS output in {self.dem} is complete for these inputs; ingesting only")
+            stats = st.get("stats", {})
+        else:
+            stats = self._run_liggghts(self._deck(st))
+        self.t_liggghts = time.time()
+        return stats
+
+    def _deck(self, st: dict):
+        """The input deck: resuming an interrupted box-frame run, else a fresh run in an emptied dem/."""
+        h, p, dem = self.input_hash(), self.plan, self.dem
+        resume = resume_point(dem, p) if st.get("input_hash") == h and st.get("status") == "running" else None
+        if resume is not None:
+            self.log(f"{dem} holds an interrupted run; resuming from its restart at step {resume} "
+                     f"(cycle {(resume - p.pre_steps) // p.steps_per_cycle} of {p.cycles})")
+            for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
+                truncate_from_step(dem / name, resume)
+            n = 1
+            while (dem / f"log.interrupted-{n}.liggghts").exists():
+                n += 1
+            (dem / gen.LOG).rename(dem / f"log.interrupted-{n}.liggghts")
+            return gen.build_deck(self.case, p, h, resume_from=f"restart.{resume}.bin")
+        if dem.exists() and any(dem.iterdir()):
+            why = "an interrupted run" if st.get("input_hash") == h else "other inputs"
+            extra = " (lab frame: no resume)" if p.frame == "lab" and st.get("input_hash") == h else ""
+            self.log(f"{dem} holds {why}; restarting the DEM cleanly{extra}")
+            shutil.rmtree(dem)
+        dem.mkdir(parents=True, exist_ok=True)
+        return gen.build_deck(self.case, p, h)
+
+    def _run_liggghts(self, deck) -> dict:
+        h, p, dem = self.input_hash(), self.plan, self.dem
+        (dem / gen.INPUT).write_text(deck.text)
+        if deck.uses_mesh:
+            gen.write_meshes(dem, p)
+        if p.frame == "lab":
+            (dem / gen.PLATE).mkdir(exist_ok=True)
+        if self.case["run"]["euler_check"]:
+            (dem / EULER_DIR).mkdir(exist_ok=True)
+        write_json_atomic(dem / STATE, {"input_hash": h, "status": "running", "np": self.np})
+        self.log(f"{p.n_grains} grains, {p.frame} frame, dt = {p.dt:.4g} s ({p.timestep_fraction:.3f} Rayleigh "
+                 f"time), {p.steps_per_cycle} steps/cycle, {p.cycles} cycles, {p.pre_steps} insertion+settling "
+                 f"steps, np = {self.np}")
+        bar = self.progress_bar(total=p.cycles, unit="cycle", desc=f"DEM {p.frame} frame", leave=True,
+                                bar_format="{l_bar}{bar}| {n:.0f}/{total} cycles [{elapsed}<{remaining}]")
+        try:
+            rs = run_liggghts(dem, gen.INPUT, gen.LOG, gen.SCREEN, p, self.case["derived"]["total_mass_kg"],
+                              np_=self.np, bar=bar)
+        finally:
+            bar.close()
+        stats = {"wall_s": rs.wall_s, "rayleigh_fraction": rs.rayleigh_fraction, "hertz_fraction": rs.hertz_fraction,
+                 "max_ke_per_mass": rs.max_ke_per_mass, "loop_times": rs.loop_times, "n_warnings": len(rs.warnings),
+                 "warnings": rs.warnings[:10], "np": self.np}
+        write_json_atomic(dem / STATE, {"input_hash": h, "status": "liggghts_done", "np": self.np, "stats": stats})
+        return stats
+
+    def particle_attrs(self, stats: dict) -> dict:
+        """Root attributes of particles.h5 beside the provenance: units and every number of the run."""
+        p, case = self.plan, self.case
+        units = units_of(case)
+        return {
+            **units.attrs(), "frame": p.frame, "timestep_s": p.dt, "liggghts_seed": p.seeds[-1],
+            "liggghts_seeds": list(p.seeds), "density_kg_m3": p.density, "n_grains": p.n_grains,
+            "phases_per_cycle": p.phases_per_cycle, "cycles": p.cycles, "steps_per_cycle": p.steps_per_cycle,
+            "dump_every": p.dump_every, "rayleigh_time_s": p.rayleigh_time,
+            "timestep_fraction_rayleigh": p.timestep_fraction,
+            "timestep_fraction_rayleigh_liggghts": float(stats.get("rayleigh_fraction") or float("nan")),
+            "timestep_fraction_hertz_liggghts": float(stats.get("hertz_fraction") or float("nan")),
+            "gamma": p.gamma, "plate_amplitude_m": p.amplitude, "plate_amplitude": p.amplitude / units.length_m,
+            "vibration_start_step": p.pre_steps, "dem_wall_time_s": float(stats.get("wall_s") or 0.0),
+            "mpi_ranks": int(stats.get("np") or self.np), "plan_json": canonical_json(p.to_attrs()),
+            "walls": "mesh" if (p.frame == "lab" or case["run"]["record_contacts"]) else "primitive",
+            "drive": ("box frame: static walls, body force z*(Gamma sin t - 1)" if p.frame == "box" else
+                      "lab frame: walls moved by z_p = Gamma sin t; stored positions are z - z_p (box frame)"),
+        }
+
+    def _write(self, stats: dict, out: Writer) -> None:
+        particles, case_file = self.outputs()
+        if isinstance(self.case_source, (str, os.PathLike)):
+            shutil.copyfile(self.case_source, out.file(case_file))
+        else:
+            out.text(case_file, case_toml(case_config(self.case)))
+        with out.h5(particles, attrs=self.particle_attrs(stats)) as f:
+            self.n_frames = ingest(f, self.dem, self.plan, units_of(self.case), bool(self.case["run"]["record_contacts"]),
+                                   gen.DUMP, gen.PLATE, gen.PAIRS, gen.WALLS, creator_version=code_version())
+        self.t_ingest = time.time()
+
+    def _remove_dumps(self, stats: dict) -> None:
+        dem = self.dem
+        for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
+            (dem / name).unlink(missing_ok=True)
+        for f in dem.glob(gen.VIRIAL + "*"):
+            f.unlink()
+        shutil.rmtree(dem / gen.PLATE, ignore_errors=True)
+        shutil.rmtree(dem / EULER_DIR, ignore_errors=True)
+        for f in dem.glob("restart.*.bin"):  # checkpoints; restart.final stays
+            f.unlink()
+        write_json_atomic(dem / STATE, {"input_hash": self.input_hash(), "status": "ingested", "np": self.np,
+                                        "stats": stats})
+
+    def _conclude(self, stats: dict) -> None:
+        if not self.keep_dumps:
+            self._remove_dumps(stats)
+        p = self.plan
+        summary = (f"dem: {p.n_grains} grains x {self.n_frames} frames, {p.frame} frame, LIGGGHTS "
+                   f"{self.t_liggghts - self.t_start:.1f} s, ingest {self.t_ingest - self.t_liggghts:.1f} s, "
+                   f"dt/t_Rayleigh = {p.timestep_fraction:.4f} (LIGGGHTS check: {stats.get('rayleigh_fraction')}), "
+                   f"input hash {self.input_hash()}\n")
+        write_text_atomic(self.out / "logs" / "dem.log", summary)
+        self.log(f"wrote {self.outputs()[0]} ({summary.strip()})")
+
+
+def run_dem(case, out, *, np: int = 1, keep_dumps: bool = False, force: bool = False,
+            progress: bool | None = None, log=None) -> Path:
+    """Run one DEM case (a case file path or a case dict) into OUT/particles.h5 and return that path."""
+    stage = DemStage(case, out, np=np, keep_dumps=keep_dumps, log=log)
+    return stage.run(force=force, progress=progress).outputs[0]
