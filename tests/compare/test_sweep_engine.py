@@ -178,6 +178,8 @@ def results(out: Path) -> dict:
 
 def assert_no_partial_visible(out: Path):
     """Every artifact under its real name is complete; partial data only ever in dot-temp files."""
+    if not out.exists():  # killed before it made its output directory: nothing is visible
+        return
     for cdir in (d for d in out.iterdir() if d.is_dir()):
         for a in ARTIFACTS:
             p = cdir / a
