@@ -135,7 +135,7 @@ def test_cli_writes_stability_file_and_skips_when_up_to_date(tmp_path):
         assert f["convergence/periodicity_residual"][0] < 1e-8
         assert f["base/rho0"].shape == (64, 60)
     p2 = run_cli(*args)
-    assert p2.returncode == 0 and "up to date" in p2.stdout
+    assert p2.returncode == 0 and "up to date" in p2.stderr and "max sigma_eff" not in p2.stdout
 
 
 def test_numba_kernel_matches_numpy_reference():
