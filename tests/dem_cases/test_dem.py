@@ -305,3 +305,21 @@ def test_too_large_timestep_is_a_one_line_blow_up(tmp_path):
     assert "Traceback" not in proc.stderr
     assert any(w in proc.stderr for w in ("blow-up", "lost particles")), proc.stderr
     assert not (tmp_path / "o" / "particles.h5").exists()
+
+
+def test_a_dem_case_runs_from_python_without_the_cli(tmp_path):
+    from dem_cases import DemStage, run_dem
+    from granconv.artifacts import read_record
+    from granconv.case import load_case
+
+    case = tiny_case(tmp_path, cycles=2)
+    messages = []
+    path = run_dem(case, tmp_path / "run", progress=False, log=messages.append)
+    assert path == tmp_path / "run" / "particles.h5"
+    rec = read_record(path)
+    assert rec["stage"] == "dem" and rec["input_hash"] == DemStage(case, tmp_path / "run").input_hash()
+    with h5py.File(path) as f:
+        assert f["particles/all/position/value"].shape[1] == 200
+    assert (tmp_path / "run" / "case.toml").read_text() == case.read_text()
+    assert run_dem(load_case(case), tmp_path / "run", log=messages.append) == path  # a case dict, same case
+    assert "up to date" in messages[-1]

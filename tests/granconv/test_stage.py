@@ -10,50 +10,13 @@ import time
 from pathlib import Path
 
 import h5py
-import numpy as np
 import pytest
 
 from granconv.artifacts import PROVENANCE_KEYS, atomic_h5, config_hash, read_record
 from granconv.case import case_config, load_case
-from granconv.stage import Inputs, Stage
 
-from tests.conftest import EXAMPLES, ROOT
-
-
-class Toy(Stage):
-    """Reads an upstream HDF5 artifact, writes toy.h5 (record), toy.json and toy.txt."""
-
-    name = "toy"
-    version = 3
-
-    def __init__(self, upstream: Path, out: Path, *, scale=1.0, text="same", fail=None, pause=0.0):
-        super().__init__(log=lambda m: None)
-        self.upstream, self.out, self.scale, self.text, self.fail, self.pause = upstream, out, scale, text, fail, pause
-        self.computed = 0
-
-    def outputs(self):
-        return [self.out / "toy.h5", self.out / "toy.json", self.out / "toy.txt"]
-
-    def declare(self):
-        return Inputs(case=load_case(EXAMPLES / "default.toml"), upstream={"particles": self.upstream},
-                      settings={"scale": self.scale, "text": self.text})
-
-    def _compute(self):
-        self.computed += 1
-        if self.fail == "compute":
-            raise RuntimeError("compute failed")
-        return np.arange(1000.0) * self.scale
-
-    def _write(self, values, out):
-        out.text(self.outputs()[2], self.text)
-        out.json(self.outputs()[1], {"sum": float(values.sum())})
-        with out.h5(self.outputs()[0], attrs={"extra": 1}) as f:
-            for i in range(4):
-                f.create_dataset(f"part{i}", data=values)
-                f.flush()
-                time.sleep(self.pause)
-                if self.fail == "write" and i == 1:
-                    raise RuntimeError("write failed")
+from tests.helpers.cli import EXAMPLES, ROOT, run_cli
+from tests.helpers.toy_stage import Toy
 
 
 @pytest.fixture
@@ -134,7 +97,7 @@ KILLED = """
 import sys
 sys.path.insert(0, {root!r})
 from pathlib import Path
-from tests.test_stage import Toy
+from tests.helpers.toy_stage import Toy
 Toy(Path({up!r}), Path({out!r}), scale=float(sys.argv[1]), pause=float(sys.argv[2])).run()
 """
 
@@ -162,19 +125,16 @@ def test_a_killed_run_leaves_no_partial_output_and_the_rerun_completes(tmp_path,
     assert read_record(out / "toy.h5")["input_hash"] == Toy(upstream, out, scale=2.0).input_hash()
 
 
-@pytest.mark.skipif(not __import__("shutil").which("liggghts"), reason="LIGGGHTS not installed (make setup)")
-def test_a_dem_case_runs_from_python_without_the_cli(tmp_path):
-    from dem_cases import DemStage, run_dem
-    from tests.test_dem import tiny_case
-
-    case = tiny_case(tmp_path, cycles=2)
-    messages = []
-    path = run_dem(case, tmp_path / "run", progress=False, log=messages.append)
-    assert path == tmp_path / "run" / "particles.h5"
-    rec = read_record(path)
-    assert rec["stage"] == "dem" and rec["input_hash"] == DemStage(case, tmp_path / "run").input_hash()
-    with h5py.File(path) as f:
-        assert f["particles/all/position/value"].shape[1] == 200
-    assert (tmp_path / "run" / "case.toml").read_text() == case.read_text()
-    assert run_dem(load_case(case), tmp_path / "run", log=messages.append) == path  # a case dict, same case
-    assert "up to date" in messages[-1]
+def test_cli_input_hash_runs_nothing_and_matches_the_written_record(tmp_path):
+    case = tmp_path / "c.toml"
+    case.write_text("name = 'h'\n[box]\nwidth_mm = 4.0\nheight_mm = 4.0\ngap_mm = 1.2\n[grains]\ndiameter_mm = 1.0\n"
+                    "[fill]\nn_grains = 10\n[drive]\ngamma = 1.2\nfrequency_hz = 5\n"
+                    "[continuum]\nnx = 8\nnz = 8\ncycles = 1\naverage_cycles = 1\n")
+    asked = run_cli("solve", "A", case, "--out", tmp_path / "run", "--input-hash")
+    assert asked.returncode == 0, asked.stderr
+    assert not (tmp_path / "run").exists(), "asking the hash writes nothing"
+    run = run_cli("solve", "A", case, "--out", tmp_path / "run", "--quiet")
+    assert run.returncode == 0, run.stderr
+    assert read_record(tmp_path / "run" / "solution_A.h5")["input_hash"] == asked.stdout.split()[-1]
+    other = run_cli("solve", "A", case, "--out", tmp_path / "run", "--cycles", "2", "--input-hash")
+    assert other.stdout.split()[-1] != asked.stdout.split()[-1]
