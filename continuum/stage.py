@@ -20,6 +20,15 @@ from granconv.stage import Inputs, Stage, Writer
 from continuum.api import SOLVER_VERSION, resolution_grid, run_options, solve_case
 
 
+def load_case_arg(case) -> dict:
+    """A case given as a file path or as a (raw or validated) dict → the validated case."""
+    if isinstance(case, (str, os.PathLike)):
+        return load_case(case)
+    if isinstance(case, dict):
+        return validate(case_config(case), source="case")
+    raise InputError(f"case = {case!r} is invalid; allowed: a case file path or a case dict")
+
+
 def convergence_line(cv: dict) -> str:
     """One line: the criterion met (or NOT CONVERGED), its residual against its tolerance, periods used."""
     if cv["convergence"] == "none":
