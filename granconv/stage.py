@@ -34,8 +34,8 @@ from typing import Any, Callable, ClassVar, Iterator
 
 import h5py
 
-from granconv.artifacts import (AtomicBatch, atomic_paths, json_text, provenance, set_aside, stored_hash,
-                                write_h5_record)
+from granconv.artifacts import (AtomicBatch, atomic_paths, file_hash, json_text, provenance, set_aside,
+                                stored_hash, write_h5_record)
 from granconv.errors import InputError
 
 
@@ -43,7 +43,7 @@ from granconv.errors import InputError
 class Inputs:
     """What determines a stage's output (all of it goes into the input hash and the provenance record)."""
     case: dict | None = None                               # validated case (its config is recorded)
-    upstream: dict[str, Path] = field(default_factory=dict)  # role → artifact read by the stage
+    upstream: dict[str, Path] = field(default_factory=dict)  # role → artifact (or plain file) the stage reads
     settings: dict = field(default_factory=dict)           # options, algorithm choices (JSON-able)
 
 
@@ -166,11 +166,14 @@ class Stage:
         return self._inputs
 
     def upstream_hashes(self) -> dict[str, str]:
+        """role → the upstream artifact's recorded input hash ("sha256:<content>" for a plain file)."""
         hashes = {}
         for role, path in self.inputs().upstream.items():
             h = stored_hash(path)
             if h is None:
-                raise InputError(f"{role} {path}: missing, unreadable or not a granconv artifact (no input_hash)")
+                if not Path(path).is_file():
+                    raise InputError(f"{role} {path}: file not found")
+                h = f"sha256:{file_hash(path)}"
             hashes[role] = h
         return hashes
 

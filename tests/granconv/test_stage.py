@@ -69,10 +69,15 @@ def test_changed_upstream_changes_the_hash(tmp_path, upstream):
     h1 = Toy(upstream, tmp_path).input_hash()
     with h5py.File(upstream, "r+") as f:
         f.attrs["input_hash"] = "2" * 64
-    assert Toy(upstream, tmp_path).input_hash() != h1
+    h2 = Toy(upstream, tmp_path).input_hash()
+    assert h2 != h1
+    with h5py.File(upstream, "r+") as f:  # a plain file (no record) counts by its content
+        del f.attrs["input_hash"]
+    h3 = Toy(upstream, tmp_path).input_hash()
+    assert h3 not in (h1, h2) and h3 == Toy(upstream, tmp_path).input_hash()
     upstream.unlink()
     from granconv.errors import InputError
-    with pytest.raises(InputError, match="particles"):
+    with pytest.raises(InputError, match="particles .*not found"):
         Toy(upstream, tmp_path).input_hash()
 
 
