@@ -63,25 +63,25 @@ class SolveStage(Stage):
         from continuum.fitted import case_at_fit
 
         case = load_case_arg(self.case_source)
-        fitted, self.record = {}, {"parameter_source": "case"}
+        fitted, self.source = {}, {"parameter_source": "case"}
         if self.fit:
-            case, fitted, self.record = case_at_fit(case, self.fit, self.model)
+            case, fitted, self.source = case_at_fit(case, self.fit, self.model)
         self.case, self.fitted = case, fitted
         c, r = case["continuum"], self.requested
         nx, nz = resolution_grid(case, self.model) if self.grid == "auto" else (c["nx"], c["nz"])
-        self.record["grid_source"] = ("auto: one cell per Stokes layer at these parameters" if self.grid == "auto"
+        self.source["grid_source"] = ("auto: one cell per Stokes layer at these parameters" if self.grid == "auto"
                                       else "case")
         # the run length stays as given (None: the case's convergence criterion decides, see run_options)
         self.options = {**r, "nx": r["nx"] or nx, "nz": r["nz"] or nz, "integrator": r["integrator"] or c["integrator"]}
         run_options(case, **{k: r[k] for k in ("cycles", "average_cycles", "converge", "max_cycles",
                                                "accelerator")})  # bad values: InputError before any work
         settings = {"model": self.model, **self.options, "fitted": fitted, "grid": self.grid,
-                    **({"source": self.record} if self.fit else {})}
+                    **({"source": self.source} if self.fit else {})}
         return Inputs(case=case, upstream={"fit": Path(self.fit)} if self.fit else {}, settings=settings)
 
     def _compute(self):
         sol = solve_case(self.case, self.model, progress=self.progress is not False, **self.options)
-        sol.provenance.update(self.record)
+        sol.provenance.update(self.source)
         return sol
 
     def _write(self, sol, out: Writer) -> None:
@@ -90,9 +90,9 @@ class SolveStage(Stage):
 
     def _conclude(self, sol) -> None:
         at = ", ".join(f"{k.split('.')[1]} = {v:.4g}" for k, v in self.fitted.items())
-        self.log(f"model {self.model} at the {self.record['parameter_source']} parameters"
+        self.log(f"model {self.model} at the {self.source['parameter_source']} parameters"
                  f"{' (' + at + ')' if at else ''} on {self.options['nx']} x {self.options['nz']} cells "
-                 f"({self.record['grid_source']})")
+                 f"({self.source['grid_source']})")
         self.log(convergence_line(sol.convergence))
         s = sol.stats
         uni = "stayed horizontally uniform (a 1D column stands for it)" if sol.horizontally_uniform else \
