@@ -17,7 +17,7 @@ from granconv.errors import InputError
 from granconv.units import Units
 
 from dem_cases.dumpread import iter_dump, read_local
-from dem_cases.euler import EULER_DIR, write_euler
+from dem_cases.euler import write_euler
 from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
@@ -54,7 +54,7 @@ def _select(steps: np.ndarray, want: np.ndarray, what: str) -> np.ndarray:
 
 
 def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, dump_name: str,
-           plate_dir: str, pair_name: str, wall_name: str, creator_version: str) -> int:
+           plate_dir: str, pair_name: str, wall_name: str, creator_version: str, euler_check: bool = False) -> int:
     """Stream the run's dumps into the open HDF5 file `f` (H5MD layout); returns the frame count.
 
     One dump frame in memory at a time, so multi-GB dumps of the big cases ingest in
@@ -111,7 +111,7 @@ def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, du
     if record_contacts:
         parts = {"id": ids, "position": pos_ds, "box_edges": edges}
         _write_contacts(f, _contacts(dem_dir, p, units, want, parts, pair_name, wall_name), arr)
-    if (dem_dir / EULER_DIR).is_dir():
+    if euler_check:
         write_euler(f, dem_dir, want, arr["time"], p, units)
     return F
 

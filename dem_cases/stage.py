@@ -193,7 +193,8 @@ class DemStage(Stage):
             out.text(case_file, case_toml(case_config(self.case)))
         with out.h5(particles, attrs=self.particle_attrs(stats)) as f:
             self.n_frames = ingest(f, self.dem, self.plan, units_of(self.case), bool(self.case["run"]["record_contacts"]),
-                                   gen.DUMP, gen.PLATE, gen.PAIRS, gen.WALLS, creator_version=code_version())
+                                   gen.DUMP, gen.PLATE, gen.PAIRS, gen.WALLS, creator_version=code_version(),
+                                   euler_check=bool(self.case["run"]["euler_check"]))
         self.t_ingest = time.time()
 
     def _remove_dumps(self, stats: dict) -> None:
