@@ -1,4 +1,7 @@
-"""Group per-seed records into per-case summaries: mean ± seed-to-seed standard error."""
+"""Group per-seed records into per-case summaries: mean ± seed-to-seed standard error.
+
+A quantity measured once per case (a model solved at the case's fitted parameters, or the
+DEM's seeds combined) carries the roll finder's own error bar instead (`error_kind`)."""
 from __future__ import annotations
 
 import math
@@ -12,21 +15,30 @@ NUMERIC = ("n_rolls", "circulation", "strongest_height_over_bed", "strongest_wal
            "strongest_strength", "mean_height_over_bed", "mean_wall_distance_over_width", "walls_down", "walls_up")
 
 
-def mean_and_error(values) -> dict:
-    """Mean, standard error over seeds (std/sqrt(n), ddof = 1) and the count of finite values."""
-    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def mean_and_error(values, own_errors=()) -> dict:
+    """Mean, standard error over seeds (std/sqrt(n), ddof = 1) and the count of finite values;
+    a single value keeps its own error bar when it has one."""
+    v = np.array([x for x in values if _finite(x)], float)
     if v.size == 0:
-        return {"mean": None, "err": None, "n": 0}
-    err = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else None
-    return {"mean": float(v.mean()), "err": err, "n": int(v.size)}
+        return {"mean": None, "err": None, "n": 0, "error_kind": None}
+    if v.size > 1:
+        return {"mean": float(v.mean()), "err": float(v.std(ddof=1) / math.sqrt(v.size)), "n": int(v.size),
+                "error_kind": "seed-to-seed"}
+    own = [e for e in own_errors if _finite(e)]
+    return {"mean": float(v[0]), "err": float(own[0]) if own else None, "n": 1,
+            "error_kind": "roll finder" if own else None}
 
 
 def summarise_source(records: list[dict], src: str) -> dict:
     rows = [r[src] for r in records if src in r]
-    out = {k: mean_and_error([row.get(k) for row in rows]) for k in NUMERIC}
+    out = {k: mean_and_error([row.get(k) for row in rows], [row.get(f"{k}_err") for row in rows]) for k in NUMERIC}
     mids = [row.get("middle") for row in rows]
     out["middle"] = {d: mids.count(d) for d in sorted(set(m for m in mids if m))}
-    if src != "dem":
+    if src not in ("dem", "dem_combined"):
         out["converged"] = sum(bool(row.get("converged")) for row in rows)
         out["fit_converged"] = sum(bool(row.get("fit_converged")) for row in rows)
         names = sorted({n for row in rows for n in (row.get("fit") or {})})
@@ -43,8 +55,15 @@ def aggregate(records: list[dict]) -> list[dict]:
     out = []
     for key, recs in groups.items():
         first = recs[0]
-        out.append({"group": key, "cases": sorted(r["case"] for r in recs), "seeds": sorted(r["seed"] for r in recs),
+        seeds = sorted(r["seed"] for r in recs if r["seed"] is not None)
+        out.append({"group": key, "cases": sorted({r["case"] for r in recs}), "seeds": seeds,
                     "gamma": first["gamma"], "aspect_ratio_bed": first["aspect_ratio_bed"],
                     "width_mm": first["width_mm"], "n_grains": first["n_grains"], "cycles": first["cycles"],
-                    **{src: summarise_source(recs, src) for src in SOURCES}})
+                    **{src: summarise_source(recs, src) for src in SOURCES},
+                    "dem_combined": summarise_source(recs, "dem_combined")})
     return sorted(out, key=lambda s: (s["gamma"], s["aspect_ratio_bed"]))
+
+
+def present_sources(groups: list[dict]) -> list[str]:
+    """DEM, then each model that at least one case was compared with."""
+    return ["dem"] + [src for src in SOURCES[1:] if any(g.get(src, {}).get("seeds") for g in groups)]

@@ -1,15 +1,27 @@
-"""One flat record per case directory of a sweep: the rolls of DEM, A and B and their flags."""
+"""One flat record per DEM run of a sweep (the rolls of its fields) and one per comparison.
+
+Two layouts are read. Per-seed cases (`run.seed` on an axis): every case directory holds its
+own compare.json, one record per seed, DEM and models alike. Seeded cases (`seeds = [...]` in
+the sweep file): the DEM rolls come from each `seed_K/fields.h5` (found here with the same roll
+finder compare uses), so the DEM error bars are seed-to-seed; the models come from the case's
+compare.json against the seeds' combined fields, one record per case (seed = None), with the
+roll finder's own error bars. DEM records are written as soon as a seed's fields exist: the
+campaign is DEM first, the models follow when their stages have run.
+"""
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
 
-from granconv.case import case_config, load_case
+from granconv.case import case_config, load_case, units_of
 from granconv.artifacts import config_hash
 from granconv.errors import InputError
+from granconv.fields import read_fields
 
-SOURCES = ("dem", "A", "B")
+from compare.comparison.rolls import find_rolls
+
+SOURCES = ("dem", "A", "B", "C")  # C: when the sweep solves it
 
 
 def group_key(case: dict) -> str:
@@ -37,8 +49,10 @@ def roll_metrics(rr: dict) -> dict:
         "circulation": rr.get("psi_max_abs"),
         "circulation_err": rr.get("psi_err_median"),
         "strongest_height_over_bed": top["height_over_bed"] if top else None,
+        "strongest_height_over_bed_err": top.get("height_over_bed_err") if top else None,
         "strongest_wall_distance_over_width": top["wall_distance_over_width"] if top else None,
         "strongest_strength": top["strength"] if top else 0.0,
+        "strongest_strength_err": top.get("strength_err") if top else None,
         "mean_height_over_bed": _mean([r["height_over_bed"] for r in rolls]),
         "mean_wall_distance_over_width": _mean([r["wall_distance_over_width"] for r in rolls]),
         "walls_down": sum(w == "down" for w in walls),
@@ -56,28 +70,74 @@ def solution_flags(result: dict, model: str) -> dict:
             "fit": {n: v.get("value") for n, v in (fit.get("best") or {}).items()}}
 
 
-def case_record(case_dir: Path) -> dict | None:
-    """The record of one case directory, or None when its comparison has not run yet."""
+def _case_fields(case: dict, case_dir: Path) -> dict:
+    return {"case": case["name"], "dir": str(case_dir), "group": group_key(case),
+            "seed": case["run"]["seed"], "gamma": case["drive"]["gamma"],
+            "aspect_ratio_bed": case["derived"]["aspect_ratio_bed"],
+            "width_mm": case["box"]["width_mm"], "n_grains": case["derived"].get("n_grains"),
+            "cycles": case["run"]["cycles"]}
+
+
+def _compare_json(case_dir: Path) -> dict | None:
     p = case_dir / "compare.json"
     if not p.is_file():
         return None
     try:
-        result = json.loads(p.read_text())
+        return json.loads(p.read_text())
     except ValueError:
         raise InputError(f"{p}: not readable JSON") from None
-    case = load_case(case_dir / "case.toml")
-    rec = {"case": case["name"], "dir": str(case_dir), "group": group_key(case),
-           "seed": case["run"]["seed"], "gamma": case["drive"]["gamma"],
-           "aspect_ratio_bed": case["derived"]["aspect_ratio_bed"],
-           "width_mm": case["box"]["width_mm"], "n_grains": case["derived"].get("n_grains"),
-           "cycles": case["run"]["cycles"]}
-    for src in SOURCES:
+
+
+def dem_rolls_of(fields_path: Path, case: dict) -> dict:
+    """The roll result of one seed's fields.h5, with the bed height compare uses."""
+    fs = read_fields(fields_path, "fields")
+    u = units_of(case)
+    bed = min(u.length(case["derived"]["bed_height_mm"] * 1e-3), fs.grid.height)
+    return find_rolls(fs, bed_height=bed).to_dict()
+
+
+def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict]:
+    """Seeded layout: one DEM record per seed_K/fields.h5, one model record from compare.json."""
+    out = []
+    for seed_toml in sorted(case_dir.glob("seed_*/case.toml")):
+        fields = seed_toml.parent / "fields.h5"
+        if fields.is_file():
+            seed_case = load_case(seed_toml)
+            out.append({**_case_fields(seed_case, case_dir), "group": group_key(case),
+                        "dem": roll_metrics(dem_rolls_of(fields, seed_case))})
+    if result is not None:
+        rec = {**_case_fields(case, case_dir), "seed": None, "combined": True}
+        rec.update(_model_metrics(result))
+        rr = result.get("rolls", {}).get("dem")
+        if rr is not None:
+            rec["dem_combined"] = roll_metrics(rr)
+        out.append(rec)
+    return out
+
+
+def _model_metrics(result: dict) -> dict:
+    rec = {}
+    for src in SOURCES[1:]:
         rr = result.get("rolls", {}).get(src)
         if rr is not None:
-            rec[src] = roll_metrics(rr)
-            if src != "dem":
-                rec[src].update(solution_flags(result, src))
+            rec[src] = {**roll_metrics(rr), **solution_flags(result, src)}
     return rec
+
+
+def case_records(case_dir: Path) -> list[dict]:
+    """The records of one case directory (see the module doc); [] when nothing has run yet."""
+    case = load_case(case_dir / "case.toml")
+    result = _compare_json(case_dir)
+    if any(case_dir.glob("seed_*/case.toml")):
+        return seeded_records(case_dir, case, result)
+    if result is None:
+        return []
+    rec = _case_fields(case, case_dir)
+    rr = result.get("rolls", {}).get("dem")
+    if rr is not None:
+        rec["dem"] = roll_metrics(rr)
+    rec.update(_model_metrics(result))
+    return [rec]
 
 
 def collect(sweep_dirs) -> list[dict]:
@@ -87,7 +147,7 @@ def collect(sweep_dirs) -> list[dict]:
         if not d.is_dir():
             raise InputError(f"campaign: {d} is not a directory")
         for case_toml in sorted(d.rglob("case.toml")):
-            rec = case_record(case_toml.parent)
-            if rec is not None:
-                out.append(rec)
+            if case_toml.parent.name.startswith("seed_") and (case_toml.parent.parent / "case.toml").is_file():
+                continue  # a seed of a seeded case: read with its case
+            out.extend(case_records(case_toml.parent))
     return out

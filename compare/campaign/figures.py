@@ -9,9 +9,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from compare.campaign.aggregate import present_sources  # noqa: E402
+
 STYLE = {"dem": dict(color="black", marker="o", label="DEM"),
          "A": dict(color="tab:blue", marker="s", label="model A"),
-         "B": dict(color="tab:orange", marker="^", label="model B")}
+         "B": dict(color="tab:orange", marker="^", label="model B"),
+         "C": dict(color="tab:green", marker="D", label="model C")}
 QUANTITIES = [("n_rolls", "rolls in the bed"), ("strongest_height_over_bed", "strongest roll: height / bed height"),
               ("strongest_wall_distance_over_width", "strongest roll: wall distance / width"),
               ("circulation", "circulation max|ψ| (solid fraction × g²/ω³)"), ("walls_down", "side walls with downflow (of 2)")]
@@ -33,7 +36,7 @@ def quantity_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title
     fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(3.3 * len(QUANTITIES), 3.2), constrained_layout=True)
     span = max((g[xkey] for g in groups), default=1) - min((g[xkey] for g in groups), default=0) or 1.0
     for ax, (key, label) in zip(axes, QUANTITIES):
-        for k, src in enumerate(("dem", "A", "B")):
+        for k, src in enumerate(present_sources(groups)):
             x, y, e = _series(groups, src, key, xkey)
             if x.size:
                 ax.errorbar(x + (k - 1) * 0.012 * span, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[src])
@@ -53,7 +56,7 @@ def onset_figure(groups: list[dict], fit: dict, out: Path, title: str) -> Path:
     from compare.campaign.onset import threshold_law
 
     fig, ax = plt.subplots(figsize=(5.2, 3.6), constrained_layout=True)
-    for src in ("dem", "A", "B"):
+    for src in present_sources(groups):
         x, y, e = _series(groups, src, "circulation", "gamma")
         if x.size:
             ax.errorbar(x, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[src])

@@ -8,10 +8,10 @@ from string import Template
 
 from granconv.artifacts import atomic_path
 
-from compare.campaign.collect import SOURCES
+from compare.campaign.aggregate import present_sources
 
 TEMPLATE = Path(__file__).resolve().parent / "templates" / "campaign.html"
-LABEL = {"dem": "DEM", "A": "model A", "B": "model B"}
+LABEL = {"dem": "DEM", "A": "model A", "B": "model B", "C": "model C"}
 
 
 def fmt(v, e=None) -> str:
@@ -29,21 +29,21 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def verdict_rows(verdicts: list[dict]) -> list[list[str]]:
+def verdict_rows(verdicts: list[dict], sources: list[str]) -> list[list[str]]:
     rows = []
     for v in verdicts:
         cells = [html.escape(v["claim"]), html.escape(v["measure"])]
-        for src in SOURCES:
+        for src in sources:
             a = v.get(src)
             cells.append("–" if a is None else f"{fmt(a.get('value'), a.get('err'))}<br>{html.escape(a['reading'])}")
         rows.append(cells)
     return rows
 
 
-def group_rows(groups: list[dict]) -> list[list[str]]:
+def group_rows(groups: list[dict], sources: list[str]) -> list[list[str]]:
     rows = []
     for g in groups:
-        for src in SOURCES:
+        for src in sources:
             s = g[src]
             fit = ", ".join(f"{n} = {fmt(m['mean'], m['err'])}" for n, m in (s.get("fit") or {}).items())
             conv = "" if src == "dem" else f"{s.get('converged', 0)}/{s['seeds']} converged; fit {s.get('fit_converged', 0)}/{s['seeds']}"
@@ -57,13 +57,14 @@ def group_rows(groups: list[dict]) -> list[list[str]]:
 
 
 def write_page(summary: dict, path: Path) -> None:
+    sources = present_sources(summary["groups"])
     figures = "".join(f'<img src="{html.escape(n)}" alt="{html.escape(n)}">' for n in summary["figures"])
     page = Template(TEMPLATE.read_text()).substitute(
         n_records=summary["n_records"], n_groups=len(summary["groups"]),
         sweeps=html.escape(", ".join(summary["sweeps"])),
-        verdicts=table(["claim", "measure", "DEM", "model A", "model B"], verdict_rows(summary["verdicts"])),
+        verdicts=table(["claim", "measure"] + [LABEL[s] for s in sources], verdict_rows(summary["verdicts"], sources)),
         figures=figures or "<p>no series with two or more values yet</p>",
         groups=table(["Γ", "bed AR", "seeds", "source", "rolls", "height/bed", "wall dist./width", "max|ψ|",
-                      "walls down", "fitted", "flags"], group_rows(summary["groups"])))
+                      "walls down", "fitted", "flags"], group_rows(summary["groups"], sources)))
     with atomic_path(path) as tmp:
         tmp.write_text(page)

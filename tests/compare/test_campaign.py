@@ -89,3 +89,36 @@ def test_campaign_groups_seeds_and_answers_the_claims(tmp_path):
     page = (out / "campaign.html").read_text()
     assert "moves up" in page and "$" not in page
     assert (out / "cases.csv").read_text().count("\n") == 10
+
+
+def test_seeded_cases_give_seed_to_seed_dem_error_bars_and_one_model_record(tmp_path):
+    """Seeded layout (sweep `seeds = [...]`): the DEM rolls of every seed_K/fields.h5, the models from
+    the case's compare.json; DEM error bars seed-to-seed, a model's its roll finder's own."""
+    from compare.campaign.collect import collect
+    from compare.campaign.aggregate import aggregate
+    from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
+
+    case_dir = tmp_path / "sweep" / "square"
+    for seed, amp in ((1, 0.04), (2, 0.05), (3, 0.06)):
+        case = small_case(run={"seed": seed})
+        d = case_dir / f"seed_{seed}"
+        d.mkdir(parents=True)
+        write_case_toml(d / "case.toml", case)
+        write_roll_bed(d / "fields.h5", case, continuum_grid(case), amp=amp, seed=seed)
+    write_case_toml(case_dir / "case.toml", small_case())
+    records = collect([tmp_path / "sweep"])
+    assert sorted(r["seed"] for r in records) == [1, 2, 3]          # no compare yet: DEM only
+    [g] = aggregate(records)
+    circ = g["dem"]["circulation"]
+    assert circ["n"] == 3 and circ["error_kind"] == "seed-to-seed"
+    assert math.isclose(circ["mean"], 0.05, rel_tol=0.1) and circ["err"] > 0.003
+    width, bed = 30.0, 25.0
+    (case_dir / "compare.json").write_text(json.dumps({"rolls": {
+        "dem": rolls(width, bed, 0.5, 0.05), "A": rolls(width, bed, 0.7, 0.02) | {"psi_err_median": 0.004}}, "fits": {}}))
+    records = collect([tmp_path / "sweep"])
+    assert len(records) == 4 and [r["seed"] for r in records].count(None) == 1
+    [g] = aggregate(records)
+    assert g["dem"]["circulation"]["n"] == 3 and g["seeds"] == [1, 2, 3]
+    a = g["A"]["circulation"]
+    assert a["n"] == 1 and a["error_kind"] == "roll finder" and math.isclose(a["err"], 0.004)
+    assert g["B"]["circulation"]["n"] == 0 and g["dem_combined"]["circulation"]["mean"] == 0.05
