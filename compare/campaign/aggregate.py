@@ -60,7 +60,8 @@ def aggregate(records: list[dict]) -> list[dict]:
                     "gamma": first["gamma"], "aspect_ratio_bed": first["aspect_ratio_bed"],
                     "width_mm": first["width_mm"], "n_grains": first["n_grains"], "cycles": first["cycles"],
                     **{src: summarise_source(recs, src) for src in SOURCES},
-                    "dem_combined": summarise_source(recs, "dem_combined")})
+                    "dem_combined": summarise_source(recs, "dem_combined"),
+                    "fits": next((r["fits"] for r in recs if r.get("fits")), {})})
     return sorted(out, key=lambda s: (s["gamma"], s["aspect_ratio_bed"]))
 
 

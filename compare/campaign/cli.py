@@ -79,7 +79,7 @@ def run_campaign(sweep_dirs, out, n_boot: int = 500) -> dict:
 
     records = collect(sweep_dirs)
     if not records:
-        raise InputError(f"campaign: no case with a compare.json under {', '.join(map(str, sweep_dirs))}")
+        raise InputError(f"campaign: no case with DEM fields or a compare.json under {', '.join(map(str, sweep_dirs))}")
     groups = aggregate(records)
     aspect, gamma_series = split_axes(groups)
     samples = onset_samples(records, gamma_series)
@@ -90,6 +90,11 @@ def run_campaign(sweep_dirs, out, n_boot: int = 500) -> dict:
     if aspect:
         made.append(figures.quantity_panels(aspect, "aspect_ratio_bed", "bed aspect ratio (height / width)",
                                             out / "aspect.png", f"Γ = {aspect[0]['gamma']:g}: rolls against the bed aspect ratio"))
+    for series, xkey, xlabel, name in ((aspect, "aspect_ratio_bed", "bed aspect ratio", "aspect_fits.png"),
+                                       (gamma_series, "gamma", "Γ", "gamma_fits.png")):
+        if series and (p := figures.fit_panels(series, xkey, xlabel, out / name,
+                                               "fitted constants (constitutive, total stress) and how much they explain")):
+            made.append(p)
     if gamma_series:
         made.append(figures.quantity_panels(gamma_series, "gamma", "Γ", out / "gamma.png",
                                             f"bed aspect ratio {gamma_series[0]['aspect_ratio_bed']:.2f}: rolls against Γ"))

@@ -105,14 +105,35 @@ def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict
             seed_case = load_case(seed_toml)
             out.append({**_case_fields(seed_case, case_dir), "group": group_key(case),
                         "dem": roll_metrics(dem_rolls_of(fields, seed_case))})
-    if result is not None:
-        rec = {**_case_fields(case, case_dir), "seed": None, "combined": True}
+    fits = {m: f for m in SOURCES[1:] if (f := fit_summary(case_dir, m)) is not None}
+    if result is not None or fits:
+        rec = {**_case_fields(case, case_dir), "seed": None, "combined": True, "fits": fits}
+        result = result or {}
         rec.update(_model_metrics(result))
         rr = result.get("rolls", {}).get("dem")
         if rr is not None:
             rec["dem_combined"] = roll_metrics(rr)
         out.append(rec)
     return out
+
+
+def fit_summary(case_dir: Path, model: str) -> dict | None:
+    """What fit_<model>.json says: best method, values ± errors, whether usable, variance explained."""
+    p = case_dir / f"fit_{model}.json"
+    if not p.is_file():
+        return None
+    try:
+        rec = json.loads(p.read_text())
+    except ValueError:
+        raise InputError(f"{p}: not readable JSON") from None
+    method = (rec.get("methods") or {}).get(rec.get("best_method"), {})
+    relations = (method.get("extra") or {}).get("relations") or {}
+    params = {n: {"value": e.get("value"), "err": max([x for x in (e.get("stderr"), e.get("stderr_bootstrap"))
+                                                      if isinstance(x, (int, float))], default=None)}
+              for n, e in (rec.get("best") or {}).items() if isinstance(e, dict)}
+    return {"method": rec.get("best_method"), "converged": bool(rec.get("converged")), "params": params,
+            "fve": {k: v.get("fve") for k, v in relations.items() if isinstance(v, dict)},
+            "message": str(rec.get("message") or method.get("message") or "")}
 
 
 def _model_metrics(result: dict) -> dict:

@@ -71,3 +71,48 @@ def onset_figure(groups: list[dict], fit: dict, out: Path, title: str) -> Path:
     fig.savefig(out, dpi=130)
     plt.close(fig)
     return out
+
+
+def _fit_series(groups, model, name, xkey):
+    xs, ys, es = [], [], []
+    for g in groups:
+        p = (g.get("fits", {}).get(model) or {}).get("params", {}).get(name) or {}
+        if isinstance(p.get("value"), (int, float)):
+            xs.append(g[xkey])
+            ys.append(p["value"])
+            es.append(p.get("err") or 0.0)
+    return np.array(xs), np.array(ys), np.array(es)
+
+
+def fit_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title: str) -> Path | None:
+    """The fitted constants of each model against the series' axis (±1σ), and the variance their laws explain."""
+    from compare.campaign.verdicts import PRIMARY
+
+    models = [m for m in PRIMARY if PRIMARY[m] and any(g.get("fits", {}).get(m) for g in groups)]
+    if not models:
+        return None
+    panels = [(m, n) for m in models for n in PRIMARY[m]] + [("fve", None)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.9 * len(panels), 3.0), constrained_layout=True)
+    for ax, (m, name) in zip(np.atleast_1d(axes), panels):
+        if m == "fve":
+            for model in models:
+                for rel, ls in (("pressure", "-"), ("deviatoric", ":"), ("relaxation", "--")):
+                    pts = [(g[xkey], g["fits"][model]["fve"].get(rel)) for g in groups if g.get("fits", {}).get(model)]
+                    pts = [(x, y) for x, y in pts if isinstance(y, (int, float))]
+                    if pts:
+                        x, y = np.array(pts).T
+                        ax.plot(x, y, ls=ls, color=STYLE[model]["color"], marker=STYLE[model]["marker"], ms=3,
+                                label=f"{model}: {rel}")
+            ax.axhline(0.5, color="grey", lw=0.6)
+            ax.set_ylabel("variance explained (usable ≥ 0.5)")
+            ax.legend(fontsize=6, frameon=False)
+        else:
+            x, y, e = _fit_series(groups, m, name, xkey)
+            if x.size:
+                ax.errorbar(x, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[m])
+            ax.set_ylabel(f"model {m}: fitted {name}")
+        ax.set_xlabel(xlabel)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out

@@ -95,10 +95,76 @@ def onset_claim(onset: dict | None) -> dict:
     return row
 
 
+PRIMARY = {"A": ("T", "R"), "B": ("c0_sq", "mu", "tau"), "C": ()}
+
+
+def not_judged(groups: list[dict], src: str) -> str | None:
+    """Why a model has no rolls to compare in these cases: its fits (unusable, or not run), or None."""
+    if src == "dem" or any(g[src]["n_rolls"]["n"] for g in groups):
+        return None
+    fits = [g.get("fits", {}).get(src) for g in groups]
+    fits = [f for f in fits if f]
+    if not fits:
+        return "not solved in this campaign"
+    unusable = [f for f in fits if not f["converged"]]
+    if not unusable:
+        return "fitted, not yet solved"
+    fves = [v for f in unusable for k, v in f["fve"].items() if k == "pressure" and isinstance(v, (int, float))]
+    span = f" (pressure law explains {min(fves):.0%}–{max(fves):.0%} of the variance)" if fves else ""
+    return f"not judged: no usable fit in {len(unusable)} of {len(fits)} cases{span}"
+
+
+def with_not_judged(row: dict, groups: list[dict]) -> dict:
+    for src in SOURCES[1:]:
+        why = not_judged(groups, src)
+        if why and src in row:
+            row[src] = {**row[src], "value": None, "err": None, "reading": why}
+    return row
+
+
+def _spread(values: list[tuple[float, float]]) -> tuple[float, float]:
+    """(max/min of the values, largest pairwise difference in units of its combined error)."""
+    vals = [(v, e) for v, e in values if isinstance(v, (int, float)) and v > 0]
+    if len(vals) < 2:
+        return math.nan, math.nan
+    ratio = max(v for v, _ in vals) / min(v for v, _ in vals)
+    z = max(abs(a - b) / math.hypot(ea or 0.0, eb or 0.0) if (ea or eb) else math.inf
+            for i, (a, ea) in enumerate(vals) for b, eb in vals[i + 1:])
+    return ratio, z
+
+
+def constants_claim(groups: list[dict]) -> dict:
+    """The models' premise: one set of constants (T, R; c0², μ, τ) for every bed and drive."""
+    row = {"claim": "one set of constants describes every bed (the models' premise: T, R / c0², μ, τ fixed)",
+           "measure": "fitted first parameter across the cases: max/min and largest difference in σ; "
+                      "variance the fitted laws explain"}
+    row["dem"] = {"reading": "–"}
+    for src in SOURCES[1:]:
+        fits = [g.get("fits", {}).get(src) for g in groups]
+        fits = [f for f in fits if f]
+        if not fits or not PRIMARY.get(src):
+            row[src] = {"reading": "no fits"}
+            continue
+        name = PRIMARY[src][0]
+        vals = [(f["params"].get(name, {}).get("value"), f["params"].get(name, {}).get("err")) for f in fits]
+        ratio, z = _spread(vals)
+        fves = [v for f in fits for k, v in f["fve"].items() if k == "pressure" and isinstance(v, (int, float))]
+        fve = f"; pressure law explains {min(fves):.0%}–{max(fves):.0%}" if fves else ""
+        usable = sum(f["converged"] for f in fits)
+        verdict = ("varies beyond its error bars" if z > 2 else "consistent within 2σ") if math.isfinite(z) else "one case"
+        row[src] = {"value": ratio, "err": None, "z": z,
+                    "reading": f"{name} {verdict} (×{ratio:.2f}, {z:.0f}σ){fve}; usable fits {usable}/{len(fits)}"}
+    return row
+
+
 def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: dict | None) -> list[dict]:
     rows = []
+    everything = aspect_groups + [g for g in onset_groups if g not in aspect_groups]
     if len({round(g["aspect_ratio_bed"], 2) for g in aspect_groups}) >= 2:
-        rows += [surface_claim(aspect_groups), wide_box_claim(aspect_groups)]
-    rows.append(sense_claim(aspect_groups + onset_groups))
+        rows += [with_not_judged(surface_claim(aspect_groups), aspect_groups),
+                 with_not_judged(wide_box_claim(aspect_groups), aspect_groups)]
+    rows.append(with_not_judged(sense_claim(everything), everything))
     rows.append(onset_claim(onset))
+    if any(g.get("fits") for g in everything):
+        rows.append(constants_claim(everything))
     return rows

@@ -122,3 +122,38 @@ def test_seeded_cases_give_seed_to_seed_dem_error_bars_and_one_model_record(tmp_
     a = g["A"]["circulation"]
     assert a["n"] == 1 and a["error_kind"] == "roll finder" and math.isclose(a["err"], 0.004)
     assert g["B"]["circulation"]["n"] == 0 and g["dem_combined"]["circulation"]["mean"] == 0.05
+
+
+def _fit_json(T, T_err, fve, converged=False):
+    return json.dumps({"best_method": "constitutive", "converged": converged, "message": "pressure relation explains ...",
+                       "best": {"T": {"value": T, "stderr": T_err}, "R": {"value": 1.0, "stderr": 0.1}},
+                       "methods": {"constitutive": {"extra": {"relations": {"pressure": {"fve": fve},
+                                                                            "deviatoric": {"fve": 0.05}}}}}})
+
+
+def test_unusable_fits_make_the_models_not_judged_and_test_their_constants(tmp_path):
+    """Cases with fits but no solutions: the verdicts say why each model is not judged, and the
+    constants row measures how far the fitted T moves between cases against its error bars."""
+    from compare.campaign.collect import collect
+    from compare.campaign.aggregate import aggregate
+    from compare.campaign.verdicts import verdict_table
+    from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
+
+    for width, T, fve in ((30.0, 0.30, 0.25), (20.0, 0.60, 0.38)):
+        case_dir = tmp_path / "sweep" / f"w{int(width)}"
+        for seed in (1, 2):
+            case = small_case(run={"seed": seed}, box={"width_mm": width})
+            (case_dir / f"seed_{seed}").mkdir(parents=True)
+            write_case_toml(case_dir / f"seed_{seed}" / "case.toml", case)
+            write_roll_bed(case_dir / f"seed_{seed}" / "fields.h5", case, continuum_grid(case), amp=0.04 + 0.01 * seed)
+        write_case_toml(case_dir / "case.toml", small_case(box={"width_mm": width}))
+        (case_dir / "fit_A.json").write_text(_fit_json(T, 0.01, fve))
+    groups = aggregate(collect([tmp_path / "sweep"]))
+    assert len(groups) == 2 and all(g["fits"]["A"]["params"]["T"]["value"] for g in groups)
+    rows = {r["claim"].split(" (")[0]: r for r in verdict_table(groups, [], None)}
+    sense = rows["grains sink along both side walls"]
+    assert sense["A"]["reading"].startswith("not judged: no usable fit in 2 of 2 cases (pressure law explains 25%–38%")
+    assert sense["B"]["reading"] == "not solved in this campaign"
+    const = next(r for k, r in rows.items() if k.startswith("one set of constants"))
+    assert math.isclose(const["A"]["value"], 2.0) and const["A"]["z"] > 20
+    assert "varies beyond its error bars" in const["A"]["reading"]
