@@ -20,6 +20,7 @@ from granconv.errors import InputError
 from granconv.fields import read_fields
 
 from compare.comparison.rolls import find_rolls
+from compare.campaign.profiles import flow_profile
 
 SOURCES = ("dem", "A", "B", "C")  # C: when the sweep solves it
 
@@ -88,12 +89,14 @@ def _compare_json(case_dir: Path) -> dict | None:
         raise InputError(f"{p}: not readable JSON") from None
 
 
-def dem_rolls_of(fields_path: Path, case: dict) -> dict:
-    """The roll result of one seed's fields.h5, with the bed height compare uses."""
+def dem_metrics_of(fields_path: Path, case: dict) -> dict:
+    """Roll metrics and flow profile of one seed's fields.h5, with the bed height compare uses."""
     fs = read_fields(fields_path, "fields")
     u = units_of(case)
     bed = min(u.length(case["derived"]["bed_height_mm"] * 1e-3), fs.grid.height)
-    return find_rolls(fs, bed_height=bed).to_dict()
+    d = u.length(case["grains"]["diameter_mm"] * 1e-3)
+    return {**roll_metrics(find_rolls(fs, bed_height=bed).to_dict()),
+            **flow_profile(fs, bed, float(case["cg"]["density_floor"]), d)}
 
 
 def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict]:
@@ -104,7 +107,7 @@ def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict
         if fields.is_file():
             seed_case = load_case(seed_toml)
             out.append({**_case_fields(seed_case, case_dir), "group": group_key(case),
-                        "dem": roll_metrics(dem_rolls_of(fields, seed_case))})
+                        "dem": dem_metrics_of(fields, seed_case)})
     fits = {m: f for m in SOURCES[1:] if (f := fit_summary(case_dir, m)) is not None}
     if result is not None or fits:
         rec = {**_case_fields(case, case_dir), "seed": None, "combined": True, "fits": fits}

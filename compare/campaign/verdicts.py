@@ -81,6 +81,32 @@ def sense_claim(groups: list[dict]) -> dict:
     return row
 
 
+def experiment_claim(groups: list[dict]) -> dict:
+    """The experiments' picture (Knight et al. 1993, Ehrichs et al. 1995): down in a thin layer at the
+    walls, up in the middle, the upflow decaying roughly exponentially with depth."""
+    row = {"claim": "down in a thin layer at the walls, up in the middle, decaying with depth (experiments)",
+           "measure": "wall downflow layer / d and central decay length λ / d, mean over cases (± seed error)"}
+    layers = [g["dem"]["wall_layer_over_d"] for g in groups if g["dem"].get("wall_layer_over_d", {}).get("mean") is not None]
+    decays = [g["dem"]["centre_decay_over_d"] for g in groups if g["dem"].get("centre_decay_over_d", {}).get("mean") is not None]
+    mid_up = sum(g["dem"]["middle"].get("up", 0) for g in groups)
+    mid_all = sum(sum(g["dem"]["middle"].values()) for g in groups)
+
+    def pooled(ms):
+        if not ms:
+            return None, None
+        errs = [m["err"] for m in ms if m["err"] is not None]
+        return (sum(m["mean"] for m in ms) / len(ms),
+                math.sqrt(sum(e * e for e in errs)) / len(errs) if errs else None)
+    wl, wl_e = pooled(layers)
+    lam, lam_e = pooled(decays)
+    parts = [f"wall layer {wl:.1f} ± {wl_e or math.nan:.1f} d in {len(layers)} of {len(groups)} cases" if wl else
+             "no wall downflow layer", f"central upflow decays, λ = {lam:.1f} ± {lam_e or math.nan:.1f} d in "
+             f"{len(decays)} cases" if lam else "no resolved depth decay",
+             f"middle up in {mid_up} of {mid_all} runs"]
+    row["dem"] = {"value": wl, "err": wl_e, "decay": lam, "decay_err": lam_e, "reading": "; ".join(parts)}
+    return row
+
+
 def onset_claim(onset: dict | None) -> dict:
     """Model A's supercritical onset at Γc = 1.12 (paper, T = R = 10) against the DEM's measured onset."""
     row = {"claim": "convection sets in at Γc = 1.12 (model A, paper parameters)",
@@ -164,6 +190,7 @@ def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: di
         rows += [with_not_judged(surface_claim(aspect_groups), aspect_groups),
                  with_not_judged(wide_box_claim(aspect_groups), aspect_groups)]
     rows.append(with_not_judged(sense_claim(everything), everything))
+    rows.append(with_not_judged(experiment_claim(everything), everything))
     rows.append(onset_claim(onset))
     if any(g.get("fits") for g in everything):
         rows.append(constants_claim(everything))
