@@ -19,7 +19,7 @@ import numpy as np
 
 from granconv.case import validate
 from granconv.errors import InputError
-from granconv.fields import Grid, stream_function, vorticity, write_grid, write_var, xdmf_text
+from granconv.fields import Grid, stream_function, vorticity, write_array, write_grid, write_var, xdmf_text
 from granconv.stage import Inputs, Stage, Writer
 from granconv.units import Units
 
@@ -418,8 +418,7 @@ def _write_phase(f, qi: dict, o: Options, avg: Averages) -> None:
                   attrs={"units": STRESS_UNITS})
         _write_total_stress(f, "phase", qi, pmean, pse, axis=1)
     _write_phase_blocks(f, avg.acc, avg.has_contacts, STRESS_UNITS)
-    f["phase"].create_dataset("count", data=np.array([m.n for m in pm], float))
-    f["phase/count"].dims[0].attach_scale(f["phase/phase"])
+    write_array(f, "phase", "count", np.array([m.n for m in pm], float), ("phase",))
     f["phase"].attrs["averaging"] = "bin k centred on 2 pi k / N; one frame per bin per cycle"
 
 
@@ -455,16 +454,18 @@ def _write_phase_blocks(f, acc, has_contacts, units) -> None:
     n = acc.pb_n[used]
     if not np.all(n > 0):
         return  # a block lacks a phase bin: uneven sampling, no block means
-    g = f.create_group("phase_blocks")
     blocks = np.flatnonzero(used)
+    shape = (len(blocks),) + acc.pb_sum.shape[1:2] + acc.pb_sum.shape[3:]
+    phases = {"phase": f["phase/phase"][()]}
     for k, name in enumerate(PB_OUT):
-        d = g.create_dataset(name, shape=(len(blocks),) + acc.pb_sum.shape[1:2] + acc.pb_sum.shape[3:], dtype=np.float32,
-                             chunks=(1,) + acc.pb_sum.shape[1:2] + acc.pb_sum.shape[3:], compression="gzip", shuffle=True)
-        for i, blk in enumerate(blocks):  # one block at a time: memory does not grow with the cycles
+        d = np.empty(shape, np.float32)
+        for i, blk in enumerate(blocks):  # one block at a time: no float64 copy of all blocks
             d[i] = acc.pb_sum[blk, :, k] / acc.pb_n[blk][:, None, None]
-        if name.startswith("sigma"):
-            d.attrs["units"] = units
-    g.create_dataset("cycles_per_block", data=n[:, 0])
+        write_array(f, "phase_blocks", name, d, ("block", "phase", "z", "x"), coords=phases,
+                    attrs={"units": units} if name.startswith("sigma") else None,
+                    encoding={"chunksizes": (1,) + shape[1:], "shuffle": True})
+    write_array(f, "phase_blocks", "cycles_per_block", n[:, 0], ("block",))
+    g = f["phase_blocks"]
     g.attrs["stress"] = ("total: kinetic + contact" if has_contacts else
                          "kinetic only (no /contacts in particles.h5)")
     g.attrs["layout"] = "(block, phase bin, nz, nx): means over the block's cycles, float32; blocks of consecutive cycles"

@@ -22,7 +22,8 @@ import numpy as np
 from granconv.artifacts import atomic_h5, config_hash, open_artifact, set_aside, up_to_date
 from granconv.case import case_config, load_case
 from granconv.errors import InputError
-from granconv.fields import GROUPS, Grid, stream_function, velocity, vorticity, write_grid, write_var
+from granconv.fields import (GROUPS, Grid, dim_names, stream_function, velocity, vorticity, write_array, write_grid,
+                             write_var)
 
 VERSION = 1
 OWN_ATTRS = {"input_hash", "code_version", "stage", "case_json", "case_hash"}
@@ -78,10 +79,10 @@ def combine(values: list[np.ndarray], errors: list | None, weights: np.ndarray):
 
 def _datasets(group: h5py.Group) -> list[str]:
     return [k for k, d in group.items() if isinstance(d, h5py.Dataset) and not k.endswith(("_stderr", "_seeds",
-            "_cycles")) and k not in ("phase", "time") and "CLASS" not in d.attrs]
+            "_cycles", "_bounds")) and k not in ("phase", "time") and "CLASS" not in d.attrs]
 
 
-def _write_aux(group: h5py.Group, var: str, sources: list[h5py.File], name: str) -> None:
+def _write_aux(out: h5py.File, var: str, sources: list[h5py.File], name: str) -> None:
     """A dataset that is not a field: counts add up over the seeds, anything else must agree."""
     vals = [np.asarray(f[name][var][()]) for f in sources]
     if "count" in var or vals[0].dtype.kind in "iu":
@@ -90,20 +91,18 @@ def _write_aux(group: h5py.Group, var: str, sources: list[h5py.File], name: str)
         data = vals[0]
     else:
         raise InputError(f"seeds: {name}/{var} differs between the seeds' fields; allowed: equal bookkeeping")
-    d = group.create_dataset(var, data=data)
-    for k, v in sources[0][name][var].attrs.items():
-        if k not in ("DIMENSION_LIST", "REFERENCE_LIST"):
-            d.attrs[k] = v
+    src = sources[0][name][var]
+    write_array(out, name, var, data, dim_names(src), attrs=dict(src.attrs))
 
 
 def _write_group(out: h5py.File, name: str, sources: list[h5py.File], weights: np.ndarray, grid: Grid,
                  floor: float) -> None:
     first = sources[0][name]
     phase = first["phase"][()] if "phase" in first else None
-    done = {}
+    done, aux = {}, []
     for var in _datasets(first):
         if first[var].shape[-2:] != (grid.nz, grid.nx):  # per-bin bookkeeping (e.g. phase/count): summed
-            _write_aux(out[name] if name in out else out.create_group(name), var, sources, name)
+            aux.append(var)
             continue
         errs = [f[name][f"{var}_stderr"][()] for f in sources] if f"{var}_stderr" in first else None
         done[var] = combine([f[name][var][()] for f in sources], errs, weights)
@@ -123,7 +122,10 @@ def _write_group(out: h5py.File, name: str, sources: list[h5py.File], weights: n
         if src_has_err:
             for suffix, arr in (("_stderr_seeds", s_se), ("_stderr_cycles", pooled)):
                 if arr is not None:
-                    out[name].create_dataset(var + suffix, data=arr, compression="gzip", compression_opts=4)
+                    write_array(out, name, var + suffix, arr, dim_names(first[var]),
+                                attrs={k: v for k, v in first[var].attrs.items() if k != "long_name"})
+    for var in aux:  # after the fields: their coordinates (phase) exist now
+        _write_aux(out, var, sources, name)
     for k, v in first.attrs.items():
         out[name].attrs[k] = v
 

@@ -17,7 +17,7 @@ import numpy as np
 from granconv.artifacts import atomic_h5, canonical_json
 from granconv.case import case_config, with_overrides as apply_overrides
 from granconv.errors import InputError
-from granconv.fields import Grid, stream_function, velocity, vorticity, write_grid, write_var
+from granconv.fields import Grid, stream_function, velocity, vorticity, write_array, write_grid, write_var
 
 from continuum.fv.initial import initial_state
 from continuum.fv.integrators import make_integrator
@@ -90,9 +90,8 @@ class Solution:
             if name != "time":
                 write_var(f, "snapshots", name, arr, time=tt)
         f["snapshots"].attrs["phase"] = np.mod(tt, 2 * math.pi)
-        g = f.create_group("convergence")
         for name, series in self.history.items():
-            g.create_dataset(name, data=np.asarray(series, np.float64))
+            write_array(f, "convergence", name, np.asarray(series, np.float64), ("period",))
 
     def write(self, path, input_hash: str, case: dict) -> None:
         """Write solution_X.h5 atomically outside the solve stage (twin data, studies)."""

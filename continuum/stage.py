@@ -15,6 +15,7 @@ from pathlib import Path
 
 from granconv.case import case_config, load_case, validate
 from granconv.errors import InputError
+from granconv.fields import xdmf_text
 from granconv.stage import Inputs, Stage, Writer
 
 from continuum.api import SOLVER_VERSION, resolution_grid, run_options, solve_case
@@ -57,7 +58,8 @@ class SolveStage(Stage):
                           "accelerator": accelerator}
 
     def outputs(self) -> list[Path]:
-        return [self.out_dir / f"solution_{self.model}.h5"]
+        h5 = self.out_dir / f"solution_{self.model}.h5"
+        return [h5, h5.with_suffix(".xdmf")]  # the sidecar: ParaView opens the solution directly
 
     def declare(self) -> Inputs:
         from continuum.fitted import case_at_fit
@@ -85,8 +87,10 @@ class SolveStage(Stage):
         return sol
 
     def _write(self, sol, out: Writer) -> None:
-        with out.h5(self.outputs()[0], attrs=sol.file_attrs(self.case)) as f:
+        h5, xdmf = self.outputs()
+        with out.h5(h5, attrs=sol.file_attrs(self.case)) as f:
             sol.write_layout(f)
+            out.text(xdmf, xdmf_text(f, h5.name))
 
     def _conclude(self, sol) -> None:
         at = ", ".join(f"{k.split('.')[1]} = {v:.4g}" for k, v in self.fitted.items())

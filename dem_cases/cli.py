@@ -4,6 +4,8 @@ Arguments only; the stage is `dem_cases.stage.DemStage` (Python: `dem_cases.run_
 """
 from __future__ import annotations
 
+import os
+
 
 def add_arguments(p) -> None:
     p.add_argument("case", help="case file (TOML)")
@@ -12,6 +14,8 @@ def add_arguments(p) -> None:
     p.add_argument("--keep-dumps", action="store_true", help="keep the LIGGGHTS text dumps after ingest")
     p.add_argument("--force", action="store_true", help="rerun even if particles.h5 is up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--author", help="author recorded in particles.h5 (/h5md/author/name); default "
+                                    "$GRANCONV_AUTHOR, else the login name")
 
 
 def stage_from_args(args):
@@ -21,5 +25,7 @@ def stage_from_args(args):
 
 
 def main(args) -> int:
+    if args.author:  # read by the H5MD writer (dem_cases.ingest.h5md_author); not part of the input hash
+        os.environ["GRANCONV_AUTHOR"] = args.author
     stage_from_args(args).run(force=args.force, progress=False if args.quiet else None)
     return 0

@@ -17,7 +17,8 @@ def load(path):
         pos = f["particles/all/position/value"][:]
         cyc = f["observables/cycle/value"][:]
         P = int(f.attrs["phases_per_cycle"])
-        edges = f["particles/all/box"].attrs["edges"]
+        box = f["particles/all/box"]
+        edges = box.attrs["edges"] if "edges" in box.attrs else box["edges/value"][0]  # older files: the attribute
         rad = f["particles/all/radius"][:]
     return pos, cyc, P, edges, rad
 

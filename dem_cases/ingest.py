@@ -7,10 +7,13 @@ mesh dumps (z − z_p) and the plate velocity A ω cos(ωt) (v_z − v_p).
 """
 from __future__ import annotations
 
+import getpass
 import math
+import os
 import re
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from granconv.errors import InputError
@@ -21,6 +24,7 @@ from dem_cases.euler import write_euler
 from dem_cases.params import RunPlan
 
 H5MD_VERSION = (1, 1)
+PARTICLE_GROUP = "all"
 # HDF5 filter of the per-frame position/velocity datasets. None (no compression), by measurement
 # (tests/coarse_grain/bench_cg.py, frames with LIGGGHTS' 6 significant digits): gzip-1+shuffle stores 0.905 of the
 # raw size and lzf+shuffle 0.95, but reading a frame costs 6.9x more CPU with either (298 and 304 us
@@ -78,7 +82,7 @@ def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, du
     edges = np.array([p.width, p.gap, p.height]) / L
     arr = {"step": want, "time": units.time(t_s), "phase": 2 * math.pi * (k % P) / P, "cycle": k // P,
            "plate_z": zp / L, "box_edges": edges}
-    pos_ds, vel_ds = _write_layout(f, arr, N, creator_version)
+    pos_ds, vel_ds = _write_layout(f, arr, N, creator_version, units)
     seen = np.zeros(F, dtype=bool)
     ids = rad = None
     dump = dem_dir / dump_name
@@ -105,9 +109,9 @@ def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, du
         seen[kf] = True
     if not seen.all():
         raise InputError(f"dump {dump}: steps {want[~seen][:3].tolist()} missing (run incomplete?)")
-    g = f["particles/all"]
+    g = f[f"particles/{PARTICLE_GROUP}"]
     g.create_dataset("id", data=ids)
-    g.create_dataset("radius", data=rad / L)
+    g.create_dataset("radius", data=rad / L).attrs["unit"] = f"{L:.6g} m"
     if record_contacts:
         parts = {"id": ids, "position": pos_ds, "box_edges": edges}
         _write_contacts(f, _contacts(dem_dir, p, units, want, parts, pair_name, wall_name), arr)
@@ -186,36 +190,69 @@ def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
 WALL_NAMES = ["bottom", "lid", "left", "right", "front", "back"]
 
 
-def _write_layout(f, arr: dict, N: int, creator_version: str):
-    """H5MD groups and the time-series datasets; returns the (F, N, 3) position and velocity datasets."""
+def h5md_author() -> str:
+    """Who ran it (H5MD /h5md/author/name): $GRANCONV_AUTHOR (`granconv dem --author`), else the login name."""
+    name = os.environ.get("GRANCONV_AUTHOR", "").strip()
+    if not name:
+        try:
+            name = getpass.getuser()
+        except (KeyError, OSError):
+            name = "unknown"
+    return name
+
+
+def fixed_string(obj, key: str, value: str) -> None:
+    """A fixed-length UTF-8 string attribute, as H5MD asks for its /h5md strings."""
+    raw = value.encode()
+    obj.attrs.create(key, np.array(raw, dtype=h5py.string_dtype("utf-8", max(len(raw), 1))))
+
+
+def _write_h5md_header(f, creator_version: str) -> None:
     h = f.create_group("h5md")
     h.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
-    h.create_group("author").attrs["name"] = "granconv"
+    fixed_string(h.create_group("author"), "name", h5md_author())
     c = h.create_group("creator")
-    c.attrs["name"] = "granconv dem_cases"
-    c.attrs["version"] = creator_version
-    g = f.create_group("particles/all")
-    box = g.create_group("box")
-    box.attrs["dimension"] = 3
-    box.attrs["boundary"] = np.array([b"none", b"none", b"none"])
-    # edges as an H5MD time series (F, 3): MDAnalysis' reader needs box/edges/value; every row is [W, gap, H]
-    e = box.create_group("edges")
-    e.create_dataset("step", data=arr["step"])
-    e.create_dataset("time", data=arr["time"])
-    e.create_dataset("value", data=np.tile(arr["box_edges"], (len(arr["step"]), 1)))
-    box.attrs["edges"] = arr["box_edges"]  # the same [W, gap, H] as a plain attribute
+    fixed_string(c, "name", "granconv dem_cases")
+    fixed_string(c, "version", creator_version)
+    u = h.create_group("modules/units")
+    u.attrs["version"] = np.array([1, 0], dtype=np.int32)
+    fixed_string(u, "system", "SI")
+
+
+def _series(g, name: str, clock: dict, value=None, **create) -> "h5py.Dataset":
+    """An H5MD time-dependent element: step and time hard-linked to the position's, then value."""
+    s = g.create_group(name)
+    s["step"], s["time"] = clock["step"], clock["time"]
+    return s.create_dataset("value", data=value, **create) if value is not None else s.create_dataset("value", **create)
+
+
+def _write_layout(f, arr: dict, N: int, creator_version: str, units: Units):
+    """H5MD 1.1 groups and the time series; returns the (F, N, 3) position and velocity datasets.
+
+    Values are in the paper's units. `unit` attributes (H5MD units module, scaled SI, e.g.
+    "0.000397 m" for g/ω²) go on every element except position, velocity, their time and the box
+    edges: MDAnalysis 2.11 refuses any unit name outside its fixed table there, even with
+    convert_units=False, so those carry the conversion in the root attributes (`unit_length_m`, …)
+    and in `paper_unit_si` (the same scaled-SI string under a name MDAnalysis does not read)."""
+    _write_h5md_header(f, creator_version)
+    L, T = units.length_m, units.time_s
+    g = f.create_group(f"particles/{PARTICLE_GROUP}")
     F = len(arr["step"])
-    out = []
-    for name in ("position", "velocity"):
-        s = g.create_group(name)
-        s.create_dataset("step", data=arr["step"])
-        s.create_dataset("time", data=arr["time"])
-        out.append(s.create_dataset("value", shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION))
-    for name in ("phase", "cycle", "plate_z"):
-        o = f.create_group(f"observables/{name}")
-        o.create_dataset("step", data=arr["step"])
-        o.create_dataset("time", data=arr["time"])
-        o.create_dataset("value", data=arr[name])
+    pos = g.create_group("position")
+    clock = {"step": pos.create_dataset("step", data=arr["step"]), "time": pos.create_dataset("time", data=arr["time"])}
+    out = [pos.create_dataset("value", shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION)]
+    out.append(_series(g, "velocity", clock, shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION))
+    for d, si in ((out[0], f"{L:.6g} m"), (out[1], f"{L / T:.6g} m s-1"), (clock["time"], f"{T:.6g} s")):
+        d.attrs["paper_unit_si"] = si
+    box = g.create_group("box")
+    box.attrs["dimension"] = np.int32(3)
+    box.attrs["boundary"] = np.array([b"none", b"none", b"none"])  # fixed-length strings
+    # edges as a time series (F, 3), every row [W, gap, H]: MDAnalysis reads box/edges/value per frame
+    _series(box, "edges", clock, np.tile(arr["box_edges"], (F, 1)))
+    for name, unit in (("phase", "rad"), ("cycle", None), ("plate_z", f"{L:.6g} m")):
+        v = _series(f.require_group("observables"), name, clock, arr[name])
+        if unit:
+            v.attrs["unit"] = unit
     return out
 
 

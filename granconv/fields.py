@@ -1,15 +1,20 @@
 """The field layout shared by coarse-graining (`fields.h5`) and the solvers (`solution.h5`).
 
-Both write the same groups, dataset names, shapes and attributes, so `compare`
+Both write the same groups, variable names, shapes and attributes, so `compare`
 treats DEM and continuum fields alike. Arrays are indexed [z, x] (rows up the box,
-columns across), phase-resolved ones [phase, z, x]; all in the paper's units, with
+columns across), phase-resolved ones [phase, z, x]; values in the paper's units, with
 density = solid volume fraction of the slab. See docs/formats.md.
 
-    /grid/x (nx), /grid/z (nz)         cell centres, HDF5 dimension scales (copies at /x, /z for xarray)
+The files are netCDF4 (CF-1.10) written through xarray's h5netcdf backend: one group per
+average, each with its own coordinates, so `netCDF4.Dataset`, `xr.open_dataset(group=...)`
+and `xr.open_datatree` open them without glue. `units` is the paper unit as scaled SI
+(cf_units parses it, e.g. "0.000397 m"), `paper_units` the paper's name for it.
+
+    /grid/x (nx), /grid/z (nz)         cell centres; group attrs width height nx nz dx dz
     /cycle_mean/<var>, <var>_stderr    mean over whole cycles   [z, x]
     /phase/phase (np), /phase/<var>    phase bins of ωt mod 2π  [phase, z, x]
     /drift/<var>                       stroboscopic (one-cycle) drift  [z, x]
-    /snapshots/time, /snapshots/<var>  instantaneous fields (solvers)   [t, z, x]
+    /snapshots/time, /snapshots/<var>  instantaneous fields (solvers)   [time, z, x]
 
 Variables: rho, jx, jz (mass flux ρv), vx, vz (masked NaN where rho < floor),
 and where available T_g, p_kin, psi (stream function of the mean mass flux),
@@ -17,6 +22,8 @@ vorticity.
 """
 from __future__ import annotations
 
+import json
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,16 +35,37 @@ from granconv.errors import InputError
 
 GROUPS = ("cycle_mean", "phase", "drift", "snapshots")
 REQUIRED = {"cycle_mean": ("rho", "jx", "jz")}
-VAR_UNITS = {
-    "rho": "solid volume fraction",
-    "jx": "solid fraction * g/omega", "jz": "solid fraction * g/omega",
-    "vx": "g/omega", "vz": "g/omega",
-    "T_g": "(g/omega)^2", "p_kin": "solid fraction * (g/omega)^2",
-    "psi": "solid fraction * (g/omega) * g/omega^2", "vorticity": "omega",
-    "count": "1", "phase": "rad", "time": "1/omega",
+CONVENTIONS = "CF-1.10"
+PHASE_CONVENTION = ("coordinate = bin centre of omega t mod 2 pi; bin k covers phase_bounds[k] "
+                    "= [centre - pi/N, centre + pi/N); fields.h5: one frame per bin per cycle sampled "
+                    "at the centre 2 pi k/N; solution: time mean over the bin")
+# the paper unit of each kind of quantity, and its SI dimension as powers of (m, s)
+KINDS = {
+    "fraction": ("solid volume fraction", 0, 0), "count": ("1", 0, 0), "angle": ("rad", 0, 0),
+    "length": ("g/omega^2", 1, 0), "time": ("1/omega", 0, 1), "velocity": ("g/omega", 1, -1),
+    "flux": ("solid fraction * g/omega", 1, -1), "temperature": ("(g/omega)^2", 2, -2),
+    "stress": ("solid fraction * (g/omega)^2 (stress / material density)", 2, -2),
+    "stream": ("solid fraction * (g/omega) * g/omega^2", 2, -1), "rate": ("omega", 0, -1),
 }
-
-
+VARS = {  # name → (kind, long_name)
+    "rho": ("fraction", "solid volume fraction"),
+    "jx": ("flux", "mass flux rho v_x"), "jz": ("flux", "mass flux rho v_z"),
+    "vx": ("velocity", "velocity x (mass weighted)"), "vz": ("velocity", "velocity z (mass weighted)"),
+    "T_g": ("temperature", "granular temperature"), "p_kin": ("stress", "kinetic pressure"),
+    "p_c": ("stress", "contact pressure"), "p": ("stress", "total pressure tr(sigma)/2"),
+    "psi": ("stream", "stream function of the mean mass flux (maximum = counter-clockwise roll)"),
+    "vorticity": ("rate", "vorticity dvz/dx - dvx/dz"), "count": ("count", "frames per phase bin"),
+    "phase": ("angle", "phase of the drive, omega t mod 2 pi (bin centre)"),
+    "time": ("time", "omega t since the vibration started"),
+    "x": ("length", "cell-centre x (across the box)"), "z": ("length", "cell-centre z (up the box)"),
+}
+PREFIXES = {"sigma_kin_": "kinetic stress ", "sigma_c_": "contact stress ", "momentum_flux_": "momentum flux ",
+            "sigma_": "total stress "}
+SUFFIXES = {"_stderr_seeds": "seed-to-seed standard error of ", "_stderr_cycles": "pooled cycle standard error of ",
+            "_stderr": "standard error of "}
+VAR_UNITS = {n: KINDS[k][0] for n, (k, _) in VARS.items()}  # paper units by name (older readers)
+_INTERNAL = ("DIMENSION_LIST", "REFERENCE_LIST", "CLASS", "NAME", "_Netcdf4Dimid", "_Netcdf4Coordinates",
+             "_FillValue", "_nc3_strict", "units", "paper_units", "ancillary_variables", "coordinates")
 @dataclass(frozen=True)
 class Grid:
     """Uniform cell-centred grid on 0 ≤ x ≤ width, 0 ≤ z ≤ height (paper units)."""
@@ -67,87 +95,249 @@ class Grid:
                 "dx": self.dx, "dz": self.dz}
 
 
+def split_name(name: str) -> tuple[str, str]:
+    """(variable, error suffix) of a dataset name: `rho_stderr` → ("rho", "_stderr")."""
+    for suffix in SUFFIXES:
+        if name.endswith(suffix):
+            return name[: -len(suffix)], suffix
+    return name, ""
+
+
+def kind_of(name: str) -> str | None:
+    """The kind of quantity (a key of KINDS) a field variable is, None when unknown."""
+    base = split_name(name)[0]
+    if base in VARS:
+        return VARS[base][0]
+    return "stress" if base.startswith(tuple(PREFIXES)) else None
+
+
+def long_name_of(name: str) -> str:
+    base, suffix = split_name(name)
+    if base in VARS:
+        text = VARS[base][1]
+    else:
+        pre = next((p for p in PREFIXES if base.startswith(p)), None)
+        text = PREFIXES[pre] + base[len(pre):] if pre else base.replace("_", " ")
+    return SUFFIXES.get(suffix, "") + text
+
+
+@dataclass(frozen=True)
+class SIScale:
+    """The paper units in SI (metres and seconds per paper length and time unit)."""
+    length_m: float
+    time_s: float
+
+    def units(self, kind: str) -> str:
+        """The paper unit of `kind` as a scaled SI unit string cf_units parses: "0.0624 m s-1"."""
+        paper, a, b = KINDS[kind]
+        if a == b == 0:
+            return "rad" if kind == "angle" else "1"
+        powers = [f"{u}{'' if p == 1 else p}" for u, p in (("m", a), ("s", b)) if p]
+        return f"{self.length_m ** a * self.time_s ** b:.6g} " + " ".join(powers)
+
+
+def si_scale(f: h5py.File) -> SIScale | None:
+    """The file's recorded paper-unit conversion (Units.attrs, else its case's frequency); None if none."""
+    a = f.attrs
+    if "unit_length_m" in a and "unit_time_s" in a:
+        return SIScale(float(a["unit_length_m"]), float(a["unit_time_s"]))
+    try:
+        freq = float(json.loads(a["case_json"])["drive"]["frequency_hz"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    from granconv.units import Units
+
+    u = Units(freq)
+    return SIScale(u.length_m, u.time_s)
+
+
+def var_attrs(name: str, scale: SIScale | None, given: dict | None = None) -> dict:
+    """CF attributes of a variable: long_name, units (scaled SI), paper_units; the caller's extras kept."""
+    given = dict(given or {})
+    kind = kind_of(name)
+    out = {"long_name": long_name_of(name)}
+    if kind:
+        out["paper_units"] = KINDS[kind][0]
+        if scale is not None or KINDS[kind][1:] == (0, 0):
+            out["units"] = (scale or SIScale(1.0, 1.0)).units(kind)
+    elif given.get("paper_units") or given.get("units"):
+        out["paper_units"] = str(given.get("paper_units") or given["units"])
+    out.update({k: v for k, v in given.items() if k not in _INTERNAL})
+    return out
+
+
+class _NetCDFView:
+    """The h5netcdf view of an open h5py file, kept per file while nothing else changes its groups."""
+    _views: dict = {}
+
+    @classmethod
+    def of(cls, f: h5py.File, group: str):
+        import h5netcdf
+
+        hit = cls._views.get(id(f))
+        if hit is None or hit[0]() is not f or not f.id.valid or hit[2] != cls._signature(f, group):
+            hit = (weakref.ref(f), h5netcdf.File(f, "r+"), None)
+        cls._views[id(f)] = hit
+        return hit[1]
+
+    @classmethod
+    def written(cls, f: h5py.File, group: str) -> None:
+        ref, nc, _ = cls._views[id(f)]
+        cls._views[id(f)] = (ref, nc, cls._signature(f, group))
+
+    @staticmethod
+    def _signature(f: h5py.File, group: str) -> tuple:
+        return tuple(f.keys()), (tuple(f[group].keys()) if group in f else ())
+
+
+def _coords(f: h5py.File, group: str, dims: tuple, lead: dict, scale: SIScale | None) -> dict:
+    """The coordinate variables `dims` need that `group` lacks (x, z from /grid; phase, time given)."""
+    have = set(f[group].keys()) if group in f else set()
+    out = {}
+    for d in dims:
+        if d in have or d in out:
+            continue
+        if d in lead and lead[d] is not None:
+            vals = np.asarray(lead[d], float)
+        elif d in ("x", "z"):
+            g = f["grid"].attrs
+            n, step = int(g["n" + d]), float(g["d" + d])
+            vals = (np.arange(n) + 0.5) * step
+        elif d in ("phase", "time"):
+            raise ValueError(f"first {group} variable needs the {d} coordinate")
+        else:
+            continue
+        attrs = var_attrs(d, scale)
+        attrs.update({"x": {"axis": "X"}, "z": {"axis": "Z", "positive": "up"}}.get(d, {}))
+        if d == "phase":
+            attrs.update(bounds="phase_bounds", convention=PHASE_CONVENTION)
+            half = np.pi / len(vals)
+            out["phase_bounds"] = (("phase", "nv"), np.stack([vals - half, vals + half], axis=1),
+                                   {"long_name": "bounds of the phase bins", "units": "rad"})
+        out[d] = ((d,), vals, attrs)
+    return out
+
+
+def _put(f: h5py.File, group: str, variables: dict, lead: dict | None = None, encoding: dict | None = None,
+         dims: tuple = ()) -> None:
+    """Write {name: (dims, data, attrs)} into `group` through xarray's h5netcdf store (netCDF4 layout)."""
+    import xarray as xr
+    from xarray.backends import H5NetCDFStore
+
+    scale = si_scale(f)
+    dims = tuple(dict.fromkeys((*dims, *(d for v in variables.values() for d in v[0]))))
+    coords = _coords(f, group, dims, lead or {}, scale)
+    bounds = {k: coords.pop(k) for k in [k for k in coords if k.endswith("_bounds")]}
+    ds = xr.Dataset({**variables, **bounds}, coords=coords)
+    for name in ds.variables:
+        if name in coords or name in bounds:
+            ds[name].encoding = {"_FillValue": None}
+        else:
+            ds[name].encoding = {"zlib": True, "complevel": 4, **(encoding or {})}
+    nc = _NetCDFView.of(f, group)
+    g = nc[group] if group in nc.groups else nc.create_group(group)
+    ds.dump_to_store(H5NetCDFStore(g, mode="r+"))
+    _NetCDFView.written(f, group)
+
+
 def write_grid(f: h5py.File, grid: Grid) -> None:
-    g = f.require_group("grid")
+    """/grid (the cell centres x, z and the grid's attributes) and the file's CF conventions."""
+    f.attrs["Conventions"] = CONVENTIONS
+    _put(f, "grid", {}, {"x": grid.x, "z": grid.z}, dims=("z", "x"))
     for k, v in grid.attrs().items():
-        g.attrs[k] = v
-    for name, vals in (("x", grid.x), ("z", grid.z)):
-        d = g.create_dataset(name, data=vals)
-        d.attrs["units"] = "g/omega^2"
-        d.attrs["long_name"] = f"cell-centre {name}"
-        d.make_scale(name)
-    # root copies of the coordinates: xarray/h5netcdf look dimensions up by name in the
-    # group and its parents (not in the sibling /grid), so each group opens with its coordinates
-    for name, vals in (("x", grid.x), ("z", grid.z)):
-        d = f.create_dataset(name, data=vals)
-        d.attrs["units"] = "g/omega^2"
-        d.make_scale(name)
+        f["grid"].attrs[k] = v
 
 
 def write_var(f: h5py.File, group: str, name: str, data: np.ndarray, *,
               stderr: np.ndarray | None = None, phase: np.ndarray | None = None,
               time: np.ndarray | None = None, attrs: dict | None = None) -> None:
-    """Write one variable into `group`, attaching the grid (and phase/time) dimension scales."""
+    """Write one variable (and its standard error, linked as ancillary variable) into `group`."""
     if group not in GROUPS:
         raise ValueError(f"unknown field group {group!r}")
-    g = f.require_group(group)
+    lead = {"phase": ("phase",), "snapshots": ("time",)}.get(group, ())
+    dims = lead + ("z", "x")
     data = np.asarray(data, dtype=np.float64)
-    lead = None
-    if group == "phase":
-        if "phase" not in g:
-            if phase is None:
-                raise ValueError("first phase-resolved variable needs the phase coordinate")
-            p = g.create_dataset("phase", data=np.asarray(phase, float))
-            p.attrs["units"] = "rad"
-            p.attrs["long_name"] = "bin centre of omega t mod 2 pi"
-            p.make_scale("phase")
-        lead = g["phase"]
-    elif group == "snapshots":
-        if "time" not in g:
-            if time is None:
-                raise ValueError("first snapshot variable needs the time coordinate")
-            t = g.create_dataset("time", data=np.asarray(time, float))
-            t.attrs["units"] = "1/omega"
-            t.make_scale("time")
-        lead = g["time"]
-    for nm, arr in ((name, data), (f"{name}_stderr", stderr)):
-        if arr is None:
-            continue
-        d = g.create_dataset(nm, data=np.asarray(arr, np.float64), compression="gzip", compression_opts=4)
-        d.attrs["units"] = VAR_UNITS.get(name, "")
-        for k, v in (attrs or {}).items():
-            d.attrs[k] = v
-        dims = [f["grid/z"], f["grid/x"]]
-        if lead is not None:
-            dims = [lead] + dims
-        if d.ndim != len(dims):
-            raise ValueError(f"{group}/{nm}: shape {d.shape} does not match the grid")
-        for i, scale in enumerate(dims):
-            d.dims[i].attach_scale(scale)
+    grid = f["grid"].attrs
+    if data.shape[-2:] != (int(grid["nz"]), int(grid["nx"])) or data.ndim != len(dims):
+        raise ValueError(f"{group}/{name}: shape {data.shape} does not match the grid {dims}")
+    scale = si_scale(f)
+    a = var_attrs(name, scale, attrs)
+    variables = {name: (dims, data, a)}
+    if stderr is not None:
+        a["ancillary_variables"] = f"{name}_stderr"
+        own = {k: v for k, v in (attrs or {}).items() if k != "long_name"}
+        variables[f"{name}_stderr"] = (dims, np.asarray(stderr, np.float64), var_attrs(f"{name}_stderr", scale, own))
+    _put(f, group, variables, {"phase": phase, "time": time})
+
+
+def write_array(f: h5py.File, group: str, name: str, data: np.ndarray, dims: tuple[str, ...], *,
+                attrs: dict | None = None, encoding: dict | None = None, coords: dict | None = None) -> None:
+    """A variable that is not a field on the grid (per-bin counts, block means, per-period series),
+    with named dimensions; x, z come from /grid, a new phase or time coordinate from `coords`."""
+    data = np.asarray(data)
+    if data.ndim != len(dims):
+        raise ValueError(f"{group}/{name}: shape {data.shape} does not match dimensions {dims}")
+    _put(f, group, {name: (tuple(dims), data, var_attrs(name, si_scale(f), attrs))}, coords, encoding)
+
+
+def dim_names(d: h5py.Dataset) -> tuple[str, ...]:
+    """The netCDF dimension names of an HDF5 dataset (its attached dimension scales)."""
+    out = []
+    for i, dim in enumerate(d.dims):
+        name = dim[0].name.rsplit("/", 1)[-1] if len(dim) else f"dim_{i}"
+        out.append(name)
+    return tuple(out)
+
+
+def _field_names(group: h5py.Group, shape: tuple) -> list[str]:
+    return [n for n, d in group.items() if isinstance(d, h5py.Dataset) and d.shape == shape
+            and "CLASS" not in d.attrs and not n.endswith("_bounds")]
+
+
+def _xdmf_grid(name: str, h5_name: str, path: str, names: list[str], nz: int, nx: int, dx: float, dz: float,
+               time: tuple[int, int, float] | None = None) -> str:
+    """One uniform XDMF grid in the x–z plane (one cell thick in y), cell data, velocity as a vector.
+
+    `time` = (bin k, number of bins, phase): a hyperslab [k] of the (phase, z, x) arrays."""
+    def item(var):
+        src = f'<DataItem Dimensions="{"%d " % time[1] if time else ""}{nz} {nx}" NumberType="Float" ' \
+              f'Precision="8" Format="HDF">{h5_name}:/{path}/{var}</DataItem>'
+        if not time:
+            return src.replace(f'Dimensions="{nz} {nx}"', f'Dimensions="{nz} 1 {nx}"', 1)
+        return (f'<DataItem ItemType="HyperSlab" Dimensions="{nz} 1 {nx}" Type="HyperSlab">'
+                f'<DataItem Dimensions="3 3" Format="XML">{time[0]} 0 0 1 1 1 1 {nz} {nx}</DataItem>{src}</DataItem>')
+    attrs = "".join(f'<Attribute Name="{n}" Center="Cell" AttributeType="Scalar">{item(n)}</Attribute>'
+                    for n in names)
+    if "vx" in names and "vz" in names:  # (vx, 0, vz); the parser wants the zero written as ($0 - $0)
+        attrs += (f'<Attribute Name="velocity" Center="Cell" AttributeType="Vector"><DataItem ItemType="Function" '
+                  f'Function="JOIN($0 , ($0 - $0) , $1)" Dimensions="{nz} 1 {nx} 3">{item("vx")}{item("vz")}'
+                  f'</DataItem></Attribute>')
+    stamp = f'<Time Value="{time[2]!r}"/>' if time else ""
+    return (f'<Grid Name="{name}" GridType="Uniform">{stamp}<Topology TopologyType="3DCoRectMesh" '
+            f'Dimensions="{nz + 1} 2 {nx + 1}"/><Geometry GeometryType="ORIGIN_DXDYDZ">'
+            f'<DataItem Dimensions="3" Format="XML">0 0 0</DataItem>'
+            f'<DataItem Dimensions="3" Format="XML">{dz!r} {dx!r} {dx!r}</DataItem></Geometry>{attrs}</Grid>')
 
 
 def xdmf_text(f: h5py.File, h5_name: str) -> str:
-    """XDMF 3 text describing the cycle-mean and drift fields of an open field file named `h5_name`."""
-    g = f["grid"]
-    nx, nz, dx, dz = int(g.attrs["nx"]), int(g.attrs["nz"]), float(g.attrs["dx"]), float(g.attrs["dz"])
-    grids = []
-    for group in ("cycle_mean", "drift"):
-        if group not in f:
-            continue
-        attrs = "".join(
-            f'<Attribute Name="{n}" Center="Cell"><DataItem Dimensions="{nz} {nx}" NumberType="Float" '
-            f'Precision="8" Format="HDF">{h5_name}:/{group}/{n}</DataItem></Attribute>'
-            for n, d in f[group].items() if d.shape == (nz, nx))
-        grids.append(
-            f'<Grid Name="{group}" GridType="Uniform"><Topology TopologyType="2DCoRectMesh" '
-            f'Dimensions="{nz + 1} {nx + 1}"/><Geometry GeometryType="ORIGIN_DXDY">'
-            f'<DataItem Dimensions="2" Format="XML">0 0</DataItem>'
-            f'<DataItem Dimensions="2" Format="XML">{dz} {dx}</DataItem></Geometry>{attrs}</Grid>')
+    """XDMF text for an open field file named `h5_name`: the cycle-mean and drift fields as grids in
+    the x–z plane (x = VTK x, z = VTK z, one cell thick in y) and the phase bins as a time series
+    (time = the bin's phase in rad)."""
+    g = f["grid"].attrs
+    nx, nz, dx, dz = int(g["nx"]), int(g["nz"]), float(g["dx"]), float(g["dz"])
+    grids = [_xdmf_grid(group, h5_name, group, _field_names(f[group], (nz, nx)), nz, nx, dx, dz)
+             for group in ("cycle_mean", "drift") if group in f]
+    if "phase" in f and "phase" in f["phase"]:
+        ph = np.asarray(f["phase/phase"][()], float)
+        names = _field_names(f["phase"], (len(ph), nz, nx))
+        steps = "".join(_xdmf_grid(f"phase_{k}", h5_name, "phase", names, nz, nx, dx, dz, (k, len(ph), float(p)))
+                        for k, p in enumerate(ph))
+        grids.append(f'<Grid Name="phase" GridType="Collection" CollectionType="Temporal">{steps}</Grid>')
     return '<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>' + "".join(grids) + "</Domain></Xdmf>\n"
 
 
 def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None) -> Path:
-    """An XDMF sidecar so ParaView opens the cycle-mean and drift fields directly (written atomically)."""
+    """An XDMF sidecar so ParaView opens the fields directly (written atomically)."""
     h5_path = Path(h5_path)
     xdmf_path = Path(xdmf_path) if xdmf_path else h5_path.with_suffix(".xdmf")
     with h5py.File(h5_path, "r") as f:
@@ -178,6 +368,13 @@ class FieldSet:
         return str(self.attrs.get("case_hash", ""))
 
 
+def _is_field_entry(name: str, d) -> bool:
+    """A variable of a field group for readers: not the x/z coordinates, bounds or bare dimensions."""
+    if not isinstance(d, h5py.Dataset) or name.endswith("_bounds"):
+        return False
+    return name in ("phase", "time") or "CLASS" not in d.attrs
+
+
 def read_fields(path: str | Path, what: str = "field file") -> FieldSet:
     """Read a fields.h5 or solution.h5, checking the shared layout; problems → InputError."""
     with open_artifact(path, what) as f:
@@ -189,7 +386,7 @@ def read_fields(path: str | Path, what: str = "field file") -> FieldSet:
         groups = {}
         for name in GROUPS:
             if name in f:
-                groups[name] = {k: d[()] for k, d in f[name].items()}
+                groups[name] = {k: d[()] for k, d in f[name].items() if _is_field_entry(k, d)}
         for group, names in REQUIRED.items():
             for n in names:
                 if n not in groups.get(group, {}):

@@ -21,7 +21,7 @@ def test_cg_of_a_real_tiny_dem_run(tmp_path):
     assert proc.returncode == 0, proc.stderr
     with h5py.File(run / "particles.h5") as f:
         r = f["particles/all/radius"][:]
-        gap = float(f["particles/all/box"].attrs["edges"][1])
+        gap = float(f["particles/all/box/edges/value"][0][1])
         hash_in = f.attrs["input_hash"]
     fs = read_fields(run / "fields.h5")
     g = fs.grid

@@ -63,7 +63,7 @@ def test_cli_writes_shared_layout_and_skips(tmp_path):
     assert fs.grid.nx == 24 and fs.has("cycle_mean", "psi") and fs.has("phase", "rho")
     with h5py.File(out) as f:
         assert f.attrs["stage"] == "solve" and f.attrs["model"] == "A"
-        assert f["cycle_mean/rho"].attrs["units"] == "solid volume fraction"
+        assert f["cycle_mean/rho"].attrs["paper_units"] == "solid volume fraction"
         assert f["snapshots/rho"].ndim == 3
     p2 = run_cli(*args)
     assert p2.returncode == 0 and "up to date" in p2.stderr

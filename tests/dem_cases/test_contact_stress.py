@@ -76,7 +76,7 @@ def test_box_integral_of_the_contact_stress_is_the_virial_plus_the_walls(settled
     fs = read_fields(settled / "fields.h5")
     g = fs.grid
     with h5py.File(settled / "particles.h5") as f:
-        gap = float(f["particles/all/box"].attrs["edges"][1])
+        gap = float(f["particles/all/box/edges/value"][0][1])
         c = f["contacts"]
         vir = c["liggghts_pair_virial"][:, :2]
         off, wf, wb = c["wall/offsets"][:], c["wall/force"][:], c["wall/branch"][:]

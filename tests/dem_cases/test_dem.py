@@ -128,7 +128,7 @@ def test_particles_h5_layout_and_grain_count(runs):
         vel = f["particles/all/velocity/value"][:]
         ids = f["particles/all/id"][:]
         rad = f["particles/all/radius"][:]
-        W, Y, H = f["particles/all/box"].attrs["edges"]
+        W, Y, H = f["particles/all/box/edges/value"][0]
         phase = f["observables/phase/value"][:]
         cyc = f["observables/cycle/value"][:]
         assert f.attrs["n_grains"] == 200 and f.attrs["frame"] == "box"

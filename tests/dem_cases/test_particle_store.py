@@ -3,6 +3,8 @@ read, tests/coarse_grain/bench_cg.py) and still opened by MDAnalysis' H5MD reade
 import h5py
 import numpy as np
 
+from granconv.units import Units
+
 from dem_cases.ingest import FRAME_COMPRESSION, _write_layout
 
 
@@ -12,7 +14,7 @@ def _store(path, F=4, N=5):
     rng = np.random.default_rng(0)
     pos = rng.uniform(0, 1, (F, N, 3))
     with h5py.File(path, "w") as f:
-        pos_ds, vel_ds = _write_layout(f, arr, N, "test")
+        pos_ds, vel_ds = _write_layout(f, arr, N, "test", Units(25.0))
         for k in range(F):
             pos_ds[k] = pos[k]
             vel_ds[k] = -pos[k]

@@ -92,4 +92,4 @@ def test_field_layout_roundtrip_and_stream_function(tmp_path):
     assert fs.get("cycle_mean", "jx").shape == (32, 64)
     assert fs.get("phase", "rho").shape == (4, 32, 64)
     with h5py.File(out) as f:
-        assert f["cycle_mean/rho"].dims[1][0].name == "/grid/x"
+        assert f["cycle_mean/rho"].dims[1][0].name == "/cycle_mean/x"  # every group has its coordinates
