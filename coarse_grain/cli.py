@@ -12,7 +12,8 @@ from coarse_grain.kernel_spec import KERNELS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("particles", help="H5MD particles.h5 written by `granconv dem`")
+    p.add_argument("particles", help="H5MD particles.h5 written by `granconv dem`, or any H5MD trajectory "
+                                     "(with --case)")
     p.add_argument("--out", required=True, help="output fields.h5 (an .xdmf sidecar is written beside it)")
     p.add_argument("--kernel", choices=KERNELS, default=None, help="coarse-graining kernel (default: case cg.kernel)")
     p.add_argument("--width-d", type=float, default=None,
@@ -23,6 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phase-bins", type=int, default=None, help="phase bins (default: case cg.phase_bins)")
     p.add_argument("--transient-cycles", type=int, default=None,
                    help="cycles skipped at the start (default: case run.transient_cycles)")
+    p.add_argument("--case", default=None, help="case file (TOML) for an H5MD file that records none (box, drive, "
+                                                "grains; another writer's trajectory)")
+    p.add_argument("--radius-mm", type=float, default=None, help="grain radius (mm) when the file has no radius")
+    p.add_argument("--frequency", type=float, default=None, metavar="HZ",
+                   help="drive frequency for phase and cycle from the time when the file has no "
+                        "observables/phase, cycle (default: the case's)")
     p.add_argument("--force", action="store_true", help="recompute even if the output is up to date")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -31,7 +38,8 @@ def stage_from_args(args):
     from coarse_grain.pipeline import CoarseGrainStage
 
     return CoarseGrainStage(args.particles, args.out, kernel=args.kernel, width_d=args.width_d, nx=args.nx,
-                            nz=args.nz, phase_bins=args.phase_bins, transient_cycles=args.transient_cycles)
+                            nz=args.nz, phase_bins=args.phase_bins, transient_cycles=args.transient_cycles,
+                            case=args.case, radius_mm=args.radius_mm, frequency_hz=args.frequency)
 
 
 def main(args) -> int:

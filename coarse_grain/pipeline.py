@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from granconv.case import validate
+from granconv.case import load_case, validate
 from granconv.errors import InputError
 from granconv.fields import Grid, stream_function, vorticity, write_array, write_grid, write_var, xdmf_text
 from granconv.stage import Inputs, Stage, Writer
@@ -191,9 +191,12 @@ class CoarseGrainStage(Stage):
     version = CG_STAGE_VERSION
 
     def __init__(self, particles, out, *, kernel=None, width_d=None, nx=None, nz=None, phase_bins=None,
-                 transient_cycles=None, log=None):
+                 transient_cycles=None, log=None, case=None, radius_mm=None, frequency_hz=None):
         super().__init__(log=log)
         self.particles, self.out = Path(particles), Path(out)
+        # for H5MD files of other writers: the case (path or dict), a radius, the drive frequency
+        self.reader = {k: v for k, v in (("case", case), ("radius_mm", radius_mm), ("frequency_hz", frequency_hz))
+                       if v is not None}
         self.requested = dict(kernel=kernel, width_d=width_d, nx=nx, nz=nz, phase_bins=phase_bins,
                               transient_cycles=transient_cycles)
 
@@ -201,14 +204,19 @@ class CoarseGrainStage(Stage):
         return [self.out, self.out.with_suffix(".xdmf")]
 
     def declare(self) -> Inputs:
-        self.store = store = self.hold(ParticleStore(self.particles))
+        rd = dict(self.reader)
+        if "case" in rd and not isinstance(rd["case"], dict):
+            rd["case"] = load_case(rd["case"])
+        self.store = store = self.hold(ParticleStore(self.particles, **rd))
         self.case = validate(store.case_config, source=str(self.particles))
         self.options = resolve_options(self.case, **self.requested)
         self.grid, self.diameter, self.width = check_geometry(store, self.case, self.options)
         self.schedule = make_schedule(store.cycle, store.phase, store.time, self.options.transient_cycles,
                                       self.options.phase_bins)
-        return Inputs(case=self.case, upstream={"particles": self.particles},
-                      settings={"options": asdict(self.options)})
+        settings = {"options": asdict(self.options)}
+        if self.reader:  # only for files of other writers: granconv's own keep their hashes
+            settings["reader"] = {k: v for k, v in self.reader.items() if k != "case"}
+        return Inputs(case=self.case, upstream={"particles": self.particles}, settings=settings)
 
     def _compute(self) -> Averages:
         store = self.store
@@ -216,9 +224,14 @@ class CoarseGrainStage(Stage):
                     if store.has_contacts else None)
         bar = self.progress_bar(total=int(self.schedule.frames.size), desc="cg frames", unit="frame")
         try:
-            return _stream(store, self.grid, self.options, self.width, self.schedule, contacts, bar)
+            avg = _stream(store, self.grid, self.options, self.width, self.schedule, contacts, bar)
         finally:
             bar.close()
+        rho_max = float(np.nanmax(avg.acc.cycles.mean()[0]))
+        if not rho_max <= 1.0:
+            raise InputError(f"particles.h5 {store.path}: coarse-grained solid fraction reaches {rho_max:.3g}; "
+                             "allowed: ≤ 1 (positions, radii and box in inconsistent units?)")
+        return avg
 
     def _write(self, avg: Averages, out: Writer) -> None:
         with out.h5(self.out, attrs=self.field_attrs(avg)) as f:
@@ -240,7 +253,7 @@ class CoarseGrainStage(Stage):
             "frames_per_cycle": sched.frames_per_cycle,
             "cycles_skipped_incomplete": np.array(sched.skipped_incomplete, dtype=np.int64),
             "T_g_degrees_of_freedom": 2, "T_g_definition": "tr(sigma_kin)/(2 rho), in-plane components x and z",
-            "upstream_particles_input_hash": store.input_hash, "particles_file": str(store.path),
+            "upstream_particles_input_hash": store.input_hash or "", "particles_file": str(store.path),
             "n_grains": store.n, "slab_gap": store.gap,
             "stderr": "standard error from cycle-to-cycle scatter of per-cycle means (cycles assumed independent)",
             "contact_stress": "yes" if avg.has_contacts else "no (/contacts not in particles.h5)",

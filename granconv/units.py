@@ -6,6 +6,7 @@ every artifact stores `Units.attrs()` so the conversion is always recorded.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 G_STANDARD = 9.81  # m/s², the value LIGGGHTS runs are given
@@ -54,3 +55,38 @@ class Units:
             "frequency_hz": self.frequency_hz,
             "g_m_per_s2": self.g,
         }
+
+
+LENGTH_M = {"m": 1.0, "metre": 1.0, "meter": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "micrometer": 1e-6,
+            "nm": 1e-9, "Angstrom": 1e-10, "angstrom": 1e-10, "A": 1e-10, "pm": 1e-12, "fm": 1e-15}
+TIME_S = {"s": 1.0, "second": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "ps": 1e-12, "fs": 1e-15}
+_POW = re.compile(r"^([A-Za-z]+)\^?(-?\d+)?$")
+
+
+def si_value(text: str, kind: str) -> float:
+    """One `text` unit ("nm", "0.000397 m", "Angstrom ps-1", "m/s") in SI (m, s or m/s) for kind
+    length, time or velocity; ValueError when it is not such a unit (the H5MD units module's forms)."""
+    words = str(text).replace("/", " /").split()
+    factor = 1.0
+    if words and re.fullmatch(r"[-+0-9.eE]+", words[0]):
+        factor, words = float(words[0]), words[1:]
+    want = {"length": (1, 0), "time": (0, 1), "velocity": (1, -1)}[kind]
+    powers, scale, sign = [0, 0], factor, 1
+    for w in words:
+        if w.startswith("/"):
+            sign, w = -1, w[1:]
+        m = _POW.match(w)
+        if not m:
+            raise ValueError(f"unit {text!r}")
+        name, p = m.group(1), sign * int(m.group(2) or 1)
+        if name in LENGTH_M:
+            powers[0] += p
+            scale *= LENGTH_M[name] ** p
+        elif name in TIME_S:
+            powers[1] += p
+            scale *= TIME_S[name] ** p
+        else:
+            raise ValueError(f"unit {text!r}")
+    if tuple(powers) != want:
+        raise ValueError(f"unit {text!r} is not a {kind}")
+    return scale
