@@ -116,6 +116,8 @@ def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict
         rr = result.get("rolls", {}).get("dem")
         if rr is not None:
             rec["dem_combined"] = roll_metrics(rr)
+        elif (case_dir / "fields.h5").is_file():  # the seeds combined, not compared yet
+            rec["dem_combined"] = dem_metrics_of(case_dir / "fields.h5", case)
         out.append(rec)
     return out
 

@@ -14,10 +14,12 @@ from compare.campaign.aggregate import present_sources  # noqa: E402
 STYLE = {"dem": dict(color="black", marker="o", label="DEM"),
          "A": dict(color="tab:blue", marker="s", label="model A"),
          "B": dict(color="tab:orange", marker="^", label="model B"),
-         "C": dict(color="tab:green", marker="D", label="model C")}
+         "C": dict(color="tab:green", marker="D", label="model C"),
+         "dem_combined": dict(color="grey", marker="o", mfc="none", label="DEM, seeds combined (roll-finder error)")}
 QUANTITIES = [("n_rolls", "rolls in the bed"), ("strongest_height_over_bed", "strongest roll: height / bed height"),
               ("strongest_wall_distance_over_width", "strongest roll: wall distance / width"),
-              ("circulation", "circulation max|ψ| (solid fraction × g²/ω³)"), ("walls_down", "side walls with downflow (of 2)")]
+              ("circulation", "circulation max|ψ| (solid fraction × g²/ω³)"), ("walls_down", "side walls with downflow (of 2)"),
+              ("wall_layer_over_d", "wall downflow layer / d"), ("centre_decay_over_d", "central upflow decay length λ / d")]
 
 
 def _series(groups, src, key, xkey):
@@ -32,18 +34,27 @@ def _series(groups, src, key, xkey):
 
 
 def quantity_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title: str) -> Path:
-    """One panel per roll quantity, DEM / A / B side by side (small x offsets keep bars apart)."""
-    fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(3.3 * len(QUANTITIES), 3.2), constrained_layout=True)
-    span = max((g[xkey] for g in groups), default=1) - min((g[xkey] for g in groups), default=0) or 1.0
+    """One panel per roll quantity, DEM (per seed, and the seeds combined) / A / B / C side by side
+    (small x offsets keep bars apart); every panel spans the whole series."""
+    sources = present_sources(groups) + (["dem_combined"] if any(g.get("dem_combined", {}).get("seeds")
+                                                                  for g in groups) else [])
+    ncol = (len(QUANTITIES) + 1) // 2
+    fig, axes = plt.subplots(2, ncol, figsize=(3.3 * ncol, 6.0), constrained_layout=True)
+    axes = axes.ravel()
+    xs = [g[xkey] for g in groups]
+    span = (max(xs) - min(xs)) or 1.0
     for ax, (key, label) in zip(axes, QUANTITIES):
-        for k, src in enumerate(present_sources(groups)):
+        for k, src in enumerate(sources):
             x, y, e = _series(groups, src, key, xkey)
             if x.size:
                 ax.errorbar(x + (k - 1) * 0.012 * span, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[src])
         ax.set_xlabel(xlabel)
         ax.set_title(label, fontsize=9)
+        ax.set_xlim(min(xs) - 0.08 * span, max(xs) + 0.08 * span)
         if key in ("strongest_height_over_bed", "strongest_wall_distance_over_width"):
             ax.set_ylim(0, 1.05 if key == "strongest_height_over_bed" else 0.55)
+    for ax in axes[len(QUANTITIES):]:
+        ax.axis("off")
     axes[0].legend(fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=10)
     fig.savefig(out, dpi=130)
