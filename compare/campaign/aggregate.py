@@ -67,5 +67,6 @@ def aggregate(records: list[dict]) -> list[dict]:
 
 
 def present_sources(groups: list[dict]) -> list[str]:
-    """DEM, then each model that at least one case was compared with."""
-    return ["dem"] + [src for src in SOURCES[1:] if any(g.get(src, {}).get("seeds") for g in groups)]
+    """DEM, then each model that at least one case was compared with or fitted to."""
+    return ["dem"] + [src for src in SOURCES[1:]
+                      if any(g.get(src, {}).get("seeds") or (g.get("fits") or {}).get(src) for g in groups)]

@@ -68,3 +68,21 @@ def write_page(summary: dict, path: Path) -> None:
                       "walls down", "fitted", "flags"], group_rows(summary["groups"], sources)))
     with atomic_path(path) as tmp:
         tmp.write_text(page)
+
+
+def _md_cell(a: dict | None) -> str:
+    if a is None:
+        return "–"
+    num = fmt(a.get("value"), a.get("err"))
+    return a["reading"] if num == "–" else f"{num}: {a['reading']}"
+
+
+def verdicts_markdown(summary: dict) -> str:
+    """The verdict table as Markdown (verdicts.md), for the README and docs/results."""
+    sources = present_sources(summary["groups"])
+    lines = ["| claim | measure | " + " | ".join(LABEL[s] for s in sources) + " |",
+             "|---|---|" + "---|" * len(sources)]
+    for v in summary["verdicts"]:
+        cells = [v["claim"], v["measure"]] + [_md_cell(v.get(s)) for s in sources]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -143,8 +143,8 @@ def not_judged(groups: list[dict], src: str) -> str | None:
 def with_not_judged(row: dict, groups: list[dict]) -> dict:
     for src in SOURCES[1:]:
         why = not_judged(groups, src)
-        if why and src in row:
-            row[src] = {**row[src], "value": None, "err": None, "reading": why}
+        if why:
+            row[src] = {**row.get(src, {}), "value": None, "err": None, "reading": why}
     return row
 
 
@@ -191,7 +191,7 @@ def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: di
                  with_not_judged(wide_box_claim(aspect_groups), aspect_groups)]
     rows.append(with_not_judged(sense_claim(everything), everything))
     rows.append(with_not_judged(experiment_claim(everything), everything))
-    rows.append(onset_claim(onset))
+    rows.append(with_not_judged(onset_claim(onset), onset_groups or everything))
     if any(g.get("fits") for g in everything):
         rows.append(constants_claim(everything))
     return rows
