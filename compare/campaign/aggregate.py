@@ -13,7 +13,7 @@ from compare.campaign.collect import SOURCES
 
 NUMERIC = ("n_rolls", "circulation", "strongest_height_over_bed", "strongest_wall_distance_over_width",
            "strongest_strength", "mean_height_over_bed", "mean_wall_distance_over_width", "walls_down", "walls_up",
-           "wall_layer_over_d", "centre_decay_over_d")
+           "wall_layer_over_d", "wall_layer_over_width", "centre_decay_over_d")
 
 
 def _finite(x) -> bool:

@@ -75,7 +75,7 @@ def cases_csv(records: list[dict]) -> str:
 def run_campaign(sweep_dirs, out, n_boot: int = 500) -> dict:
     """Summarise the sweeps into `out`; returns the summary that summary.json holds."""
     from compare.campaign import figures
-    from compare.campaign.page import verdicts_markdown, write_page
+    from compare.campaign.page import cases_markdown, verdicts_markdown, write_page
 
     records = collect(sweep_dirs)
     if not records:
@@ -107,8 +107,9 @@ def run_campaign(sweep_dirs, out, n_boot: int = 500) -> dict:
         tmp.write_text(cases_csv(records))
     write_json_atomic(out / "summary.json", summary)
     write_page(summary, out / "campaign.html")
-    with atomic_path(out / "verdicts.md") as tmp:
-        tmp.write_text(verdicts_markdown(summary))
+    for name, text in (("verdicts.md", verdicts_markdown(summary)), ("cases.md", cases_markdown(summary))):
+        with atomic_path(out / name) as tmp:
+            tmp.write_text(text)
     return summary
 
 

@@ -19,7 +19,7 @@ STYLE = {"dem": dict(color="black", marker="o", label="DEM"),
 QUANTITIES = [("n_rolls", "rolls in the bed"), ("strongest_height_over_bed", "strongest roll: height / bed height"),
               ("strongest_wall_distance_over_width", "strongest roll: wall distance / width"),
               ("circulation", "circulation max|ψ| (solid fraction × g²/ω³)"), ("walls_down", "side walls with downflow (of 2)"),
-              ("wall_layer_over_d", "wall downflow layer / d"), ("centre_decay_over_d", "central upflow decay length λ / d")]
+              ("wall_layer_over_d", "wall downflow layer / d"), ("wall_layer_over_width", "wall downflow layer / width"), ("centre_decay_over_d", "central upflow decay length λ / d")]
 
 
 def _series(groups, src, key, xkey):

@@ -86,3 +86,28 @@ def verdicts_markdown(summary: dict) -> str:
         cells = [v["claim"], v["measure"]] + [_md_cell(v.get(s)) for s in sources]
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _fit_cell(fit: dict | None) -> str:
+    if not fit:
+        return "–"
+    vals = ", ".join(f"{n} = {fmt(p.get('value'), p.get('err'))}" for n, p in fit["params"].items())
+    fve = ", ".join(f"{k} {v:.0%}" for k, v in fit["fve"].items() if isinstance(v, (int, float)))
+    return f"{vals} (explains: {fve}){'' if fit['converged'] else ' — unusable'}"
+
+
+def cases_markdown(summary: dict) -> str:
+    """One row per case (seeds grouped): the DEM's roll and flow measures and each model's fit."""
+    cols = ["Γ", "bed AR", "grains", "seeds", "rolls (per seed)", "rolls (combined)", "height / bed",
+            "wall dist. / width", "max ψ", "walls down", "wall layer / d", "wall layer / width", "λ / d", "fit A", "fit B"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for g in summary["groups"]:
+        d, c = g["dem"], g.get("dem_combined") or {}
+        cell = lambda m: fmt(m["mean"], m["err"]) if m else "–"  # noqa: E731
+        row = [f"{g['gamma']:g}", f"{g['aspect_ratio_bed']:.2f}", str(g["n_grains"]), str(len(g["seeds"])),
+               cell(d["n_rolls"]), cell(c.get("n_rolls")), cell(d["strongest_height_over_bed"]),
+               cell(d["strongest_wall_distance_over_width"]), cell(d["circulation"]), cell(d["walls_down"]),
+               cell(d.get("wall_layer_over_d")), cell(d.get("wall_layer_over_width")), cell(d.get("centre_decay_over_d")),
+               _fit_cell(g.get("fits", {}).get("A")), _fit_cell(g.get("fits", {}).get("B"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"

@@ -73,8 +73,9 @@ def centre_decay(fs, bed_height: float, floor: float) -> dict:
 
 
 def flow_profile(fs, bed_height: float, floor: float, grain_diameter: float) -> dict:
-    """Wall-layer width and central decay length, in grain diameters."""
+    """Wall-layer width (in grain diameters and as a fraction of the box width) and central decay length."""
     wl, cd = wall_layer(fs, bed_height), centre_decay(fs, bed_height, floor)
     scale = lambda v: None if v is None else v / grain_diameter  # noqa: E731
     return {"wall_layer_over_d": scale(wl["wall_layer"]), "wall_layers_found": wl["wall_layers_found"],
+            "wall_layer_over_width": None if wl["wall_layer"] is None else wl["wall_layer"] / fs.grid.width,
             "centre_decay_over_d": scale(cd["centre_decay"]), "centre_decay_over_d_err": scale(cd["centre_decay_err"])}
