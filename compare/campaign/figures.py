@@ -121,6 +121,7 @@ def fit_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title: str
             x, y, e = _fit_series(groups, m, name, xkey)
             if x.size:
                 ax.errorbar(x, y, yerr=e, capsize=2, lw=1, ms=4, **STYLE[m])
+            ax.axhline(0.0, color="grey", lw=0.5)
             ax.set_ylabel(f"model {m}: fitted {name}")
         ax.set_xlabel(xlabel)
     fig.suptitle(title, fontsize=10)
