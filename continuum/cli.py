@@ -8,16 +8,12 @@ from __future__ import annotations
 import argparse
 
 
-def _positive_int(name):
-    def conv(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} = {text!r} is invalid; allowed: a positive integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} = {v} is invalid; allowed: a positive integer")
-        return v
-    return conv
+def _positive_int(name, key=None):
+    """A positive integer flag, at most what the case key (continuum.KEY) allows."""
+    from granconv.case import SCHEMA
+    from granconv.schema import flag
+
+    return flag(name, int, 1, like=SCHEMA["continuum"][key or name.removeprefix("--").replace("-", "_")])
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -8,9 +8,11 @@ import os
 
 
 def add_arguments(p) -> None:
+    from granconv.schema import flag
+
     p.add_argument("case", help="case file (TOML)")
     p.add_argument("--out", required=True, help="case directory (gets case.toml, dem/, particles.h5)")
-    p.add_argument("--np", type=int, default=1, help="MPI ranks for LIGGGHTS (mpirun -np N); default 1")
+    p.add_argument("--np", type=flag("--np", int, 1, 256), default=1, help="MPI ranks for LIGGGHTS (mpirun -np N); default 1")
     p.add_argument("--keep-dumps", action="store_true", help="keep the LIGGGHTS text dumps after ingest")
     p.add_argument("--force", action="store_true", help="rerun even if particles.h5 is up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -197,12 +197,11 @@ def run_liggghts(dem_dir: Path, deck_name: str, log_name: str, screen_name: str,
         if lost:
             raise LiggghtsError(f"lost particles: {lost[0]} (near step {watch.last_step}); grains left the box, "
                                 f"reduce run.timestep_fraction ({p.timestep_fraction:.3g} now)")
-        context = "\n  ".join(watch.tail[-6:])
-        raise LiggghtsError(f"LIGGGHTS stopped: {errs[0]} (log {log}; last lines:\n  {context})")
+        raise LiggghtsError(f"LIGGGHTS stopped near step {watch.last_step}: {errs[0]} (details: {log}, "
+                            f"{dem_dir / screen_name})")
     if proc.returncode != 0:
-        context = "\n  ".join((screen_lines or watch.tail)[-8:])
         raise LiggghtsError(f"LIGGGHTS exited with status {proc.returncode} near step {watch.last_step} "
-                            f"(log {log}; last lines:\n  {context})")
+                            f"(details: {log}, {dem_dir / screen_name})")
     if not any(ln.startswith("GRANCONV_STAGE done") for ln in watch.tail + screen_lines[-20:]):
         raise LiggghtsError(f"LIGGGHTS ended before the vibration finished (step {watch.last_step}); see {log}")
     return watch.stats

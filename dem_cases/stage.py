@@ -90,6 +90,9 @@ class DemStage(Stage):
         return [self.out / "particles.h5", self.out / "case.toml"]
 
     def declare(self) -> Inputs:
+        if self.out.exists() and not self.out.is_dir():
+            raise InputError(f"dem: --out {self.out} exists and is not a directory; allowed: a case directory "
+                             "(new or made by granconv)")
         self.case = _load(self.case_source)
         self.plan = plan(self.case)
         if self.case["run"]["euler_check"] and self.plan.frame != "box":

@@ -29,7 +29,8 @@ from granconv.units import Units
 from continuum.models import declarations
 from continuum.models.base import parameter_values
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # always .fullmatch: "$" also matches before a final "\n"
+DESCRIPTION_MAX = 2000
 
 
 SOLVER_SETTINGS: dict[str, dict[str, Field]] = {
@@ -132,13 +133,12 @@ def validate(raw: dict, source: str = "case") -> dict:
             allowed = ", ".join(sorted(TOP_LEVEL | set(SCHEMA)))
             raise InputError(f"case: unknown key {k!r} (typo?); allowed: {allowed}")
     name = raw.get("name", Path(source).stem if source != "case" else "case")
-    if not isinstance(name, str) or not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise invalid("name", name, why="allowed: 1-64 characters of letters, digits, '_', '-', '.', starting with a letter or digit (no '/' or '..')")
     if ".." in name:
         raise invalid("name", name, why="allowed: no '..' in a case name")
     desc = raw.get("description", "")
-    if not isinstance(desc, str):
-        raise invalid("description", desc, why="allowed: a string")
+    check_text("description", desc, DESCRIPTION_MAX)
     case: dict[str, Any] = {"name": name, "description": desc}
     for section, fields in SCHEMA.items():
         given = raw.get(section, {})
@@ -156,6 +156,17 @@ def validate(raw: dict, source: str = "case") -> dict:
         if check is not None:
             check(parameter_values(decl, case), case)
     return case
+
+
+def check_text(key: str, text, max_len: int) -> None:
+    """Free text: a string of printable characters (newlines and tabs allowed), no lone surrogates,
+    at most max_len characters, so that every writer (TOML, HDF5 attributes, HTML) can carry it."""
+    ok = isinstance(text, str) and len(text) <= max_len and all(
+        ch in "\n\t" or (ch.isprintable() and not 0xD800 <= ord(ch) <= 0xDFFF) for ch in text)
+    if not ok:
+        shown = text if not isinstance(text, str) or len(text) <= 40 else text[:40] + "..."
+        raise invalid(key, shown, why=f"allowed: a string of at most {max_len} printable characters "
+                                      "(newlines and tabs allowed)")
 
 
 def _cross_checks(case: dict) -> None:
@@ -185,9 +196,19 @@ def _is_monolayer(case: dict) -> bool:
 
 def grain_count(case: dict) -> int:
     """Grains to insert: fill.n_grains, or fill.layers turned into a count at fill.packing_fraction."""
-    fill, box, g = case["fill"], case["box"], case["grains"]
+    fill = case["fill"]
     if fill["n_grains"] is not None:
         return int(fill["n_grains"])
+    n = _grains_from_layers(case)
+    cap = SCHEMA["fill"]["n_grains"]
+    if not cap.contains(n):  # the same cap whichever way the fill is given
+        raise invalid("fill.layers", fill["layers"], why=f"it gives {n} grains; allowed: a fill of "
+                      f"{int(cap.lo)} to {int(cap.hi)} grains (the range of fill.n_grains)")
+    return n
+
+
+def _grains_from_layers(case: dict) -> int:
+    fill, box, g = case["fill"], case["box"], case["grains"]
     d, s, phi = g["diameter_mm"], g["size_spread"], fill["packing_fraction"]
     if _is_monolayer(case):  # one row of disks per layer: area W·d·φ over the mean disk area
         per_layer = box["width_mm"] * d * phi / (math.pi / 4 * d**2 * (1 + s**2 / 3))
@@ -243,7 +264,7 @@ def read_toml(path: str | Path, what: str = "case file") -> dict:
     if not p.is_file():
         raise InputError(f"{what} {p}: not found")
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")  # TOML is UTF-8 whatever the locale
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{what} {p}: unreadable ({e.__class__.__name__})") from None
     if not text.strip():

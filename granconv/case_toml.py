@@ -1,13 +1,28 @@
 """A validated case config written back as a plain TOML case file (exact round trip)."""
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 
 from granconv.artifacts import config_hash
 from granconv.case import SCHEMA, case_config, validate
 from granconv.errors import InputError
+
+
+def toml_string(text: str) -> str:
+    """A TOML basic string: non-ASCII characters as themselves (JSON would write astral ones as
+    surrogate pairs, which TOML rejects), control characters and DEL escaped."""
+    if any(0xD800 <= ord(ch) <= 0xDFFF for ch in text):
+        raise InputError(f"case text {text[:40]!r} holds a lone surrogate; allowed: valid Unicode text")
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append({"\n": "\\n", "\t": "\\t", "\r": "\\r"}.get(ch, f"\\u{ord(ch):04X}"))
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _toml_value(v) -> str:
@@ -20,7 +35,7 @@ def _toml_value(v) -> str:
             raise InputError(f"case value {v!r} is not finite")
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)
+        return toml_string(v)
     raise InputError(f"case value {v!r} cannot be written as TOML")
 
 

@@ -5,14 +5,22 @@ module also `stage_from_args(args)` (a `granconv.stage.Stage`), which gives ever
 flag `--input-hash` (print the hash its output would carry; run nothing). Modules are
 imported only when their subcommand runs, so `granconv --help` is instant.
 Bad input (`InputError`) becomes one line on stderr and exit status 2; a solver
-blow-up (`SolverBlowUp`) one line and exit status 3; never a traceback.
+blow-up (`SolverBlowUp`) one line and exit status 3; never a traceback (docs/reliability.md):
+a file-system refusal (`OSError`: read-only, not a directory, disk full) is bad input naming
+its path, anything else one line "internal error" with exit status 1 (GRANCONV_DEBUG=1 shows
+the traceback). Numerical warnings (numpy, scipy) are held back while a stage runs: dropped
+when it fails (its one line says why), shown once each when it succeeds.
 """
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import sys
+import traceback
+import warnings
+from pathlib import Path
 
 from granconv import __version__
 from granconv.errors import InputError, SolverBlowUp
@@ -71,17 +79,66 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", False):
         print(f"granconv: error: stage {args.stage!r} is not available in this build", file=sys.stderr)
         return 2
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("default")
+        code = _guarded(importlib.import_module, args)
+    if code == 0:
+        _show_warnings(held)
+    return code
+
+
+def one_line(msg) -> str:
+    """An error message as one line (details belong in the log file the message names)."""
+    lines = [ln.strip() for ln in str(msg).splitlines() if ln.strip()]
+    return lines[0] if lines else msg.__class__.__name__
+
+
+def os_error_line(e: OSError) -> str:
+    """An OSError as one line naming the path and what the system refused."""
+    where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+    what = (e.strerror or str(e) or e.__class__.__name__).lower()
+    if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        what += " (disk full or over quota)"
+    return f"{where}: {what}" if where else what
+
+
+def _guarded(load, args) -> int:
+    """Run the subcommand; every failure becomes one line on stderr and an exit status."""
     try:
-        return _dispatch(importlib.import_module(args._module), args)
+        return _dispatch(load(args._module), args)
     except InputError as e:
-        print(f"granconv: error: {e}", file=sys.stderr)
+        print(f"granconv: error: {one_line(e)}", file=sys.stderr)
         return e.exit_code
     except SolverBlowUp as e:
-        print(f"granconv: solver stopped: {e}", file=sys.stderr)
+        print(f"granconv: solver stopped: {one_line(e)}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("granconv: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        print(f"granconv: error: {os_error_line(e)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("granconv: error: out of memory; allowed: a smaller grid or fewer grains", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 — the last resort: a bug, still one line
+        if os.environ.get("GRANCONV_DEBUG"):
+            traceback.print_exc()
+        tb = traceback.extract_tb(e.__traceback__)
+        at = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+        print(f"granconv: internal error: {e.__class__.__name__}: {one_line(e)}{at} "
+              f"(GRANCONV_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 1
+
+
+def _show_warnings(held) -> None:
+    """Each distinct held warning once, as one line."""
+    seen = set()
+    for w in held:
+        key = (w.category.__name__, str(w.message))
+        if key not in seen:
+            seen.add(key)
+            print(f"granconv: warning: {key[0]}: {one_line(w.message)}", file=sys.stderr)
 
 
 def _dispatch(mod, args) -> int:

@@ -32,6 +32,7 @@ import numpy as np
 
 from granconv.artifacts import open_artifact, write_text_atomic
 from granconv.errors import InputError
+from granconv.schema import MAX_CELLS
 
 GROUPS = ("cycle_mean", "phase", "drift", "snapshots")
 REQUIRED = {"cycle_mean": ("rho", "jx", "jz")}
@@ -73,6 +74,16 @@ class Grid:
     height: float
     nx: int
     nz: int
+
+    def __post_init__(self):  # every grid, however made (case, flag, file), within the same limits
+        for k in ("nx", "nz"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_CELLS:
+                raise InputError(f"grid {k} = {v!r} is invalid; allowed: an integer in [1, {MAX_CELLS}]")
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise InputError(f"grid {k} = {v!r} is invalid; allowed: a finite number > 0")
 
     @property
     def dx(self) -> float:
@@ -380,18 +391,47 @@ def read_fields(path: str | Path, what: str = "field file") -> FieldSet:
     with open_artifact(path, what) as f:
         if "grid" not in f:
             raise InputError(f"{what} {path}: no /grid group, not a granconv field file")
-        g = f["grid"]
-        grid = Grid(float(g.attrs["width"]), float(g.attrs["height"]), int(g.attrs["nx"]), int(g.attrs["nz"]))
+        grid = _read_grid(f["grid"], f"{what} {path}")
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         groups = {}
         for name in GROUPS:
             if name in f:
                 groups[name] = {k: d[()] for k, d in f[name].items() if _is_field_entry(k, d)}
-        for group, names in REQUIRED.items():
-            for n in names:
-                if n not in groups.get(group, {}):
-                    raise InputError(f"{what} {path}: missing {group}/{n}")
+    _check_required(groups, grid, f"{what} {path}")
     return FieldSet(Path(path), grid, attrs, groups)
+
+
+def _read_grid(g, where: str) -> Grid:
+    """/grid's attributes, each present and of its kind, as a Grid; else one InputError line."""
+    vals = {}
+    for k, kind in (("width", float), ("height", float), ("nx", int), ("nz", int)):
+        if k not in g.attrs:
+            raise InputError(f"{where}: /grid has no attribute {k!r}; allowed: a granconv field file (grid "
+                             "width, height, nx, nz)")
+        v = np.asarray(g.attrs[k])
+        if v.shape != () or not (np.issubdtype(v.dtype, np.integer) or (kind is float and np.issubdtype(v.dtype, np.floating))):
+            raise InputError(f"{where}: /grid attribute {k} = {g.attrs[k]!r} is invalid; allowed: one "
+                             f"{'integer' if kind is int else 'number'}")
+        vals[k] = kind(v)
+    try:
+        return Grid(**vals)
+    except InputError as e:
+        raise InputError(f"{where}: {e}") from None
+
+
+def _check_required(groups: dict, grid: Grid, where: str) -> None:
+    """The required variables are there, on the grid, and hold some finite values (an all-NaN
+    field is no measurement: comparing with it would only produce NaN errors and warnings)."""
+    for group, names in REQUIRED.items():
+        for n in names:
+            if n not in groups.get(group, {}):
+                raise InputError(f"{where}: missing {group}/{n}")
+            a = np.asarray(groups[group][n])
+            if a.shape != (grid.nz, grid.nx):
+                raise InputError(f"{where}: {group}/{n} has shape {a.shape}; allowed: the grid's ({grid.nz}, {grid.nx})")
+            if not np.issubdtype(a.dtype, np.number) or not np.isfinite(a).any():
+                raise InputError(f"{where}: {group}/{n} holds no finite value (all NaN or inf); allowed: a field "
+                                 "with finite values")
 
 
 def velocity(rho: np.ndarray, j: np.ndarray, floor: float) -> np.ndarray:

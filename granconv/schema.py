@@ -111,3 +111,31 @@ def check_value(key: str, value, fld: Field):
     if not fld.contains(value):
         raise invalid(key, value, fld)
     return value
+
+
+MAX_CELLS = 4096  # cells along one axis of any grid (a fields.h5, a solve, a fit's solves)
+
+
+def flag(name: str, kind: type = int, lo: float | None = None, hi: float | None = None, *,
+         like: Field | None = None, lo_open: bool = False):
+    """An argparse `type` for a numeric command-line flag: every number has a range (docs/reliability.md).
+
+    `like`: take the kind and range from a case field (e.g. `--nz` from continuum.nz); `lo`/`hi`
+    given beside it override its bounds. Out of range or not a number → argparse's one-line error.
+    """
+    import argparse
+
+    base = like or Field(kind, None)
+    fld = Field(like.kind if like else kind, None, base.lo if lo is None else lo, base.hi if hi is None else hi,
+                lo_open or (base.lo_open and lo is None), base.hi_open and hi is None)
+
+    def convert(text: str):
+        try:
+            value = fld.kind(text) if fld.kind is int else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is invalid; allowed: {fld.range_text()}") from None
+        if (fld.kind is float and not math.isfinite(value)) or not fld.contains(value):
+            raise argparse.ArgumentTypeError(f"{name} = {text} is invalid; allowed: {fld.range_text()}")
+        return value
+    convert.__name__ = name  # argparse names the type in its messages
+    return convert

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from granconv.artifacts import atomic_path, write_json_atomic
 from granconv.errors import InputError
+from granconv.schema import flag
 
 from compare.campaign.aggregate import aggregate
 from compare.campaign.collect import SOURCES, collect
@@ -27,7 +28,7 @@ MIN_ONSET_GAMMAS = 5
 def add_arguments(p) -> None:
     p.add_argument("sweep_dirs", nargs="+", metavar="SWEEP_DIR", help="sweep output directories")
     p.add_argument("--out", required=True, help="directory for the summaries, figures and campaign.html")
-    p.add_argument("--boot", type=int, default=500, help="bootstrap resamples of the onset fit")
+    p.add_argument("--boot", type=flag("--boot", int, 0, 1_000_000), default=500, help="bootstrap resamples of the onset fit")
 
 
 def split_axes(groups: list[dict]) -> tuple[list[dict], list[dict]]:

@@ -22,6 +22,7 @@ from granconv import code_version
 from granconv.artifacts import config_hash, set_aside, write_json_atomic
 from granconv.case import case_config, load_case
 from granconv.errors import InputError
+from granconv.schema import MAX_CELLS, flag
 from granconv.fields import read_fields
 
 from continuum.models import model_names
@@ -44,12 +45,12 @@ def add_arguments(p) -> None:
                    help="comma-separated parameters to fit (default first, then the others: " + "; ".join(
                        f"{m}: {','.join(default_free(m))}[,{','.join(n for n in parameters(m) if n not in default_free(m))}]"
                        for m in model_names()) + ")")
-    p.add_argument("--nx", type=int, default=None, help="forward fit: solver cells across (default: continuum.nx)")
-    p.add_argument("--nz", type=int, default=None, help="forward fit: solver cells up")
-    p.add_argument("--cycles", type=int, default=None, help="forward fit: periods integrated per solve")
-    p.add_argument("--average-cycles", type=int, default=None, help="forward fit: periods averaged")
-    p.add_argument("--max-solves", type=int, default=40, help="forward fit: budget of least-squares evaluations")
-    p.add_argument("--boot", type=int, default=N_BOOT, help="bootstrap resamples (phase bins)")
+    p.add_argument("--nx", type=flag("--nx", int, 1, MAX_CELLS), default=None, help="forward fit: solver cells across (default: continuum.nx)")
+    p.add_argument("--nz", type=flag("--nz", int, 1, MAX_CELLS), default=None, help="forward fit: solver cells up")
+    p.add_argument("--cycles", type=flag("--cycles", int, 1, 1_000_000), default=None, help="forward fit: periods integrated per solve")
+    p.add_argument("--average-cycles", type=flag("--average-cycles", int, 1, 1_000_000), default=None, help="forward fit: periods averaged")
+    p.add_argument("--max-solves", type=flag("--max-solves", int, 1, 100_000), default=40, help="forward fit: budget of least-squares evaluations")
+    p.add_argument("--boot", type=flag("--boot", int, 0, 1_000_000), default=N_BOOT, help="bootstrap resamples (phase bins)")
     p.add_argument("--force", action="store_true", help="refit even if the output is up to date")
 
 

@@ -35,6 +35,10 @@ def parse_free(model: str, text: str | None) -> tuple[str, ...]:
     for n in names:
         if n not in allowed:
             raise InputError(f"--free: {n!r} is not a parameter of model {model}; allowed: {', '.join(allowed)}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"--free {text}: {', '.join(twice)} given twice; allowed: each parameter of model {model} "
+                         f"at most once ({', '.join(allowed)})")
     pressure = with_role(model, "pressure")
     if pressure is not None and pressure not in names:
         raise InputError(f"--free: model {model} fits need {pressure} among the free parameters")

@@ -15,6 +15,30 @@ from granconv.fields import read_fields
 from compare.comparison.cli import require
 
 
+SENSES = ("ccw", "cw")
+
+
+def check_compare_record(cj: Path, cmp: dict) -> None:
+    """What the report dereferences in compare.json has its kind: models a list of names, every roll
+    a sense in SENSES at finite x, z (a foreign or hand-edited file: one line, never a traceback)."""
+    models = cmp.get("models")
+    if not isinstance(models, list) or not all(isinstance(m, str) for m in models):
+        raise InputError(f"{cj}: models = {models!r} is invalid; allowed: a list of model names")
+    rolls = cmp.get("rolls")
+    if not isinstance(rolls, dict):
+        raise InputError(f"{cj}: rolls = {str(rolls)[:40]!r} is invalid; allowed: a table of roll lists per source")
+    for src, rec in rolls.items():
+        for i, r in enumerate((rec or {}).get("rolls", []) if isinstance(rec, dict) else [None]):
+            if not isinstance(r, dict) or r.get("sense") not in SENSES:
+                got = r.get("sense") if isinstance(r, dict) else r
+                raise InputError(f"{cj}: rolls.{src}.rolls[{i}].sense = {got!r} is invalid; allowed: one of "
+                                 f"{', '.join(map(repr, SENSES))}")
+            for k in ("x", "z"):
+                v = r.get(k)
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                    raise InputError(f"{cj}: rolls.{src}.rolls[{i}].{k} = {v!r} is invalid; allowed: a finite number")
+
+
 def case_dirs(run_dirs) -> list[Path]:
     out = []
     for rd in map(Path, run_dirs):
@@ -50,6 +74,7 @@ class Case:
         if self.cmp.get("inputs", {}).get("fields") != str(self.fields.attrs.get("input_hash", "")):
             raise InputError(f"{cj}: made from other fields than {d / 'fields.h5'}; "
                              f"allowed: rerun granconv compare {d}")
+        check_compare_record(cj, self.cmp)
         self.models = list(self.cmp["models"])
         self.sols = {}
         for m in self.models:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from granconv.errors import InputError
+from granconv.schema import flag
 
 
 def add_arguments(p):
@@ -18,7 +19,12 @@ def add_arguments(p):
     p.add_argument("--scheduler", default="local",
                    help="'local' (LocalCluster on 127.0.0.1, default), 'slurm' (dask-jobqueue), "
                         "or the address of a running scheduler, e.g. tcp://10.0.0.5:8786")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--tls-ca-file", metavar="PEM", help="tls:// scheduler: the CA that signed the scheduler's certificate")
+    p.add_argument("--tls-cert", metavar="PEM", help="tls:// scheduler: this client's certificate")
+    p.add_argument("--tls-key", metavar="PEM", help="tls:// scheduler: this client's private key")
+    p.add_argument("--insecure-scheduler", action="store_true",
+                   help="accept a non-loopback tcp:// scheduler (plain TCP: unencrypted, unauthenticated)")
+    p.add_argument("--workers", type=flag("--workers", int, 1, 4096), default=None,
                    help="local: worker processes (default: cores / engine.dem_ranks); slurm: jobs")
     p.add_argument("--keep-dumps", action="store_true", help="keep the raw LIGGGHTS dumps after ingest")
     p.add_argument("--status", metavar="DIR", help="summarise the sweep in DIR (running or finished) and exit")
@@ -38,6 +44,7 @@ def run(args) -> int:
         raise InputError(f"--workers {args.workers} is invalid; allowed: an integer in [1, 4096]")
     from compare.sweep.file import load_sweep
 
+    tls = {"ca_file": args.tls_ca_file, "cert": args.tls_cert, "key": args.tls_key}
     sweep = load_sweep(args.sweep)
     if args.dry_run:
         for sc in sweep.cases:
@@ -50,4 +57,4 @@ def run(args) -> int:
     from compare.sweep.engine import run_sweep
 
     return run_sweep(sweep, Path(args.out), scheduler=args.scheduler, workers=args.workers,
-                     keep_dumps=args.keep_dumps)
+                     keep_dumps=args.keep_dumps, tls=tls, insecure=args.insecure_scheduler)

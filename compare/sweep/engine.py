@@ -38,7 +38,7 @@ DUMP_BYTES_PER_GRAIN_FRAME = 120   # `dump custom` text line: id type x y z vx v
 H5_BYTES_PER_GRAIN_FRAME = 56      # particles.h5: position + velocity float64, id
 # the long chain first: DEM → CG → fits feed compare; the solves and stability stand alone
 PRIORITY = {"dem": 50, "cg": 40, "seeds": 35, "fit": 30, "solve": 20, "stability": 15, "compare": 10}
-ADDRESS_RE = re.compile(r"^(tcp|tls|ucx|inproc)://[A-Za-z0-9_.\-\[\]:]+$|^[A-Za-z0-9_.\-]+:\d+$")
+ADDRESS_RE = re.compile(r"(tcp|tls|ucx|inproc)://[A-Za-z0-9_.\-\[\]:]+|[A-Za-z0-9_.\-]+:\d+")  # .fullmatch
 
 
 def _io_error(out: Path, e: OSError) -> InputError:
@@ -147,7 +147,7 @@ def _silence_dask() -> None:
         logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
-def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path):
+def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path, security=None):
     """(client, cluster or None, description); every failure to get a cluster is an InputError."""
     _silence_dask()
     import logging
@@ -192,20 +192,75 @@ def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path):
         jobs = workers or int(sweep.slurm.get("jobs", 1))
         cluster.scale(jobs=jobs)
         return Client(cluster), cluster, f"SLURMCluster: {jobs} jobs, MPI={ranks} per worker"
-    if not ADDRESS_RE.match(scheduler):
-        raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
     timeout = dask.config.get("distributed.comm.timeouts.connect", "10s")
     try:
-        client = Client(scheduler, timeout=timeout)
+        client = Client(scheduler, timeout=timeout, security=security)
     except (OSError, TimeoutError) as e:
         raise InputError(f"--scheduler {scheduler}: cannot connect ({e.__class__.__name__}: "
                          f"{str(e).splitlines()[0] if str(e) else 'no answer'})") from None
+    except (MemoryError, ValueError, TypeError, KeyError) as e:  # something answered, not in dask's protocol
+        raise InputError(f"--scheduler {scheduler}: not a Dask scheduler (its answer is not the dask protocol: "
+                         f"{e.__class__.__name__}); allowed: the address of a running dask scheduler") from None
     info = client.scheduler_info().get("workers", {})
     if "dem" in sweep.stages and not any(w.get("resources", {}).get("MPI", 0) >= ranks for w in info.values()):
         client.close()
         raise InputError(f"--scheduler {scheduler}: no worker offers resource MPI>={ranks} "
                          f"(start workers with `dask worker {scheduler} --resources MPI={ranks}`)")
     return client, None, f"scheduler {scheduler}: {len(info)} workers"
+
+
+def _address_host(scheduler: str) -> tuple[str, str]:
+    """(scheme, host) of a scheduler address: tcp://10.0.0.5:8786 → ("tcp", "10.0.0.5"); host:port is tcp."""
+    scheme, _, rest = scheduler.rpartition("://")
+    host = rest.rsplit(":", 1)[0] if rest.count(":") == 1 or rest.startswith("[") else rest
+    return scheme or "tcp", host.strip("[]")
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def scheduler_security(scheduler: str, tls: dict | None = None, insecure: bool = False):
+    """The dask Security for a scheduler address, or None for plain TCP on loopback (or opted in).
+
+    A non-loopback address must be tls:// with CA, certificate and key files (dask's TLS:
+    encrypted and mutually authenticated), or plain TCP only with `insecure` (warned). Checked
+    before anything is written.
+    """
+    if scheduler in ("local", "slurm"):
+        return None
+    if not ADDRESS_RE.fullmatch(scheduler):
+        raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
+    scheme, host = _address_host(scheduler)
+    tls = {k: v for k, v in (tls or {}).items() if v}
+    if scheme == "tls":
+        missing = [f"--tls-{k.replace('_', '-')}" for k in ("ca_file", "cert", "key") if k not in tls]
+        if missing:
+            raise InputError(f"--scheduler {scheduler}: TLS needs {', '.join(missing)} (the CA, this client's "
+                             "certificate and its key); allowed: all three given, or a loopback tcp:// address")
+        for k, v in tls.items():
+            if not Path(v).is_file():
+                raise InputError(f"--tls-{k.replace('_', '-')} {v}: file not found")
+        from distributed.security import Security
+
+        return Security(tls_ca_file=tls["ca_file"], tls_client_cert=tls["cert"], tls_client_key=tls["key"],
+                        require_encryption=True)
+    if scheme == "inproc" or is_loopback(host):
+        return None
+    if not insecure:
+        raise InputError(f"--scheduler {scheduler}: {host} is not a loopback address and {scheme}:// is neither "
+                         "encrypted nor authenticated; allowed: tls://HOST:PORT with --tls-ca-file, --tls-cert, "
+                         "--tls-key, or --insecure-scheduler to accept plain TCP")
+    print(f"granconv sweep: warning: --insecure-scheduler: tasks and results go to {scheduler} over plain "
+          f"{scheme}:// (unencrypted, unauthenticated)", file=sys.stderr, flush=True)
+    return None
 
 
 class Progress:
@@ -241,14 +296,14 @@ class Progress:
 
 def base_stage(stage: str) -> str:
     """dem_seed2 → dem, cg_seed2 → cg; any other stage is its own base."""
-    m = SEED_STAGE.match(stage)
+    m = SEED_STAGE.fullmatch(stage)
     return m.group(1) if m else stage
 
 
 def stage_depends(sweep: Sweep, stage: str) -> tuple:
     """Upstream stages of `stage` in this sweep: a solve waits for its model's fit unless solve_at = "case";
     with seeds, cg_seedK waits for dem_seedK, `seeds` for every cg_seedK, and what read fields.h5 for `seeds`."""
-    m = SEED_STAGE.match(stage)
+    m = SEED_STAGE.fullmatch(stage)
     if m:
         return (f"dem_seed{m.group(2)}",) if m.group(1) == "cg" else ()
     if stage == "seeds":
@@ -265,7 +320,7 @@ def _seed_argv(stage: str, seeds: tuple) -> dict:
         ins = [f"seed_{k}/fields.h5" for k in seeds]
         return {"argv": ["seeds", *ins, "--case", "case.toml", "--out", "fields.h5"],
                 "inputs": ins + ["case.toml"], "outputs": ["fields.h5"]}
-    base, k = SEED_STAGE.match(stage).groups()
+    base, k = SEED_STAGE.fullmatch(stage).groups()
     d = f"seed_{k}"
     if base == "dem":
         return {"argv": ["dem", f"{d}/case.toml", "--out", f"{{dir}}/{d}"], "inputs": [f"{d}/case.toml"],
@@ -284,7 +339,7 @@ def _solve_at_fit(sweep: Sweep, stage: str) -> list[str]:
 
 def _stage_spec(sweep: Sweep, cdir: Path, name: str, task: str, keep_dumps: bool) -> dict:
     spec = {"case": name, "stage": task, "case_dir": str(cdir), "options": {}}
-    if task == "seeds" or SEED_STAGE.match(task):
+    if task == "seeds" or SEED_STAGE.fullmatch(task):
         spec.update(_seed_argv(task, sweep.seeds))
     stage = base_stage(task)
     if stage == "dem":
@@ -320,9 +375,8 @@ def _classify_error(fut, case: str, stage: str) -> dict:
 
 
 def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | None = None,
-              keep_dumps: bool = False) -> int:
-    if scheduler not in ("local", "slurm") and not ADDRESS_RE.match(scheduler):
-        raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
+              keep_dumps: bool = False, tls: dict | None = None, insecure: bool = False) -> int:
+    security = scheduler_security(scheduler, tls, insecure)
     out = out.resolve()
     if scheduler == "local" and "dem" in sweep.stages and not os.environ.get("GRANCONV_SWEEP_CLI"):
         todo = [sc.name for sc in sweep.cases if not (out / sc.name / "particles.h5").is_file()]
@@ -342,12 +396,12 @@ def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | 
             print(f"granconv sweep: warning: the DEM runs need about {need / 1e9:.2f} GB "
                   f"({'with' if keep_dumps else 'without'} raw dumps kept) but {out} has {free / 1e9:.2f} GB free",
                   file=sys.stderr)
-        return _run(sweep, out, dirs, scheduler, workers, keep_dumps, need)
+        return _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security)
     finally:
         os.close(lock)
 
 
-def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
+def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None) -> int:
     state = {"sweep": sweep.name, "sweep_file": str(sweep.path), "out": str(out), "pid": os.getpid(),
              "host": socket.gethostname(), "started": time.time(), "state": "starting",
              "stages": list(sweep.task_stages()), "estimated_dem_bytes": need,
@@ -358,7 +412,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need) -> int:
     except OSError as e:
         raise _io_error(out, e) from None
     try:
-        client, cluster, desc = open_client(scheduler, workers, sweep, out)
+        client, cluster, desc = open_client(scheduler, workers, sweep, out, security)
     except InputError as e:
         state["state"] = f"not started: {e}"
         write_state(out, state)

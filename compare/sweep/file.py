@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from granconv.artifacts import config_hash
-from granconv.case import NAME_RE, SCHEMA, case_config, read_toml, validate
+from granconv.case import DESCRIPTION_MAX, NAME_RE, SCHEMA, case_config, check_text, read_toml, validate
+from granconv.case_toml import case_toml
 from granconv.errors import InputError
 
 # stage → (stages it needs, if selected); order is the order of the chain
@@ -44,9 +45,9 @@ STAGE_ORDER = ("dem", "cg", "fit_A", "fit_B", "solve_A", "solve_B", "stability_A
 TOP_KEYS = {"name", "description", "base", "stages", "report", "solve_at", "seeds", "set", "axes", "zip", "engine",
             "options"}
 MAX_SEEDS = 16
-SEED_STAGE = re.compile(r"^(dem|cg)_seed(\d+)$")
+SEED_STAGE = re.compile(r"(dem|cg)_seed(\d+)")  # patterns here are used with .fullmatch
 SOLVE_AT = ("fit", "case")  # models solved at the fitted parameters (default) or at the case values
-OPTION_RE = re.compile(r"^[A-Za-z0-9_.,:=+-]{1,64}$")  # one argv word: no spaces, quotes, '/' or shell syntax
+OPTION_RE = re.compile(r"[A-Za-z0-9_.,:=+-]{1,64}")  # one argv word: no spaces, quotes, '/' or shell syntax
 ENGINE_KEYS = {"dem_ranks": (1, 1024), "retries": (0, 10)}
 RANGE_KEYS = {"start", "stop", "num"}
 MAX_CASES = 10000
@@ -114,10 +115,15 @@ def _flatten(path, table: dict, where: str, prefix: str = "", ranges: bool = Fal
         key = f"{prefix}.{k}" if prefix else k
         if isinstance(v, dict) and not (ranges and v and set(v) <= RANGE_KEYS | {"step"}) \
                 and "." not in k and not prefix:
-            out.update(_flatten(path, v, where, key, ranges))
-            continue
-        _check_key(path, key, where)
-        out[key] = v
+            inner = _flatten(path, v, where, key, ranges)
+        else:
+            _check_key(path, key, where)
+            inner = {key: v}
+        for ik, iv in inner.items():  # "run.seed" and [..run] seed are the same key: given twice is an error
+            if ik in out:
+                raise _err(path, f"{where} {ik!r} is given twice (as a dotted key and in a [{ik.split('.')[0]}] "
+                                 "table); allowed: each key once")
+            out[ik] = iv
     return out
 
 
@@ -249,7 +255,7 @@ def _options(path, data: dict, stages: tuple) -> dict:
     for st, args in opts.items():
         if st not in STAGE_ORDER and st != "report":
             raise _err(path, f"options.{st}: unknown stage; allowed: {', '.join([*STAGE_ORDER, 'report'])}")
-        if not isinstance(args, list) or not all(isinstance(a, str) and OPTION_RE.match(a) for a in args):
+        if not isinstance(args, list) or not all(isinstance(a, str) and OPTION_RE.fullmatch(a) for a in args):
             raise _err(path, f"options.{st} = {args!r} is invalid; allowed: a list of single words "
                              "(letters, digits, _ . , : = + -)")
         out[st] = list(args)
@@ -264,11 +270,13 @@ def load_sweep(path: str | Path) -> Sweep:
         if k not in TOP_KEYS:
             raise _err(path, f"unknown key {k!r} (typo?); allowed: {', '.join(sorted(TOP_KEYS))}")
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not NAME_RE.match(name) or ".." in name:
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name) or ".." in name:
         raise _err(path, f"name = {name!r} is invalid; allowed: 1-64 letters, digits, '_', '-', '.' (no '/' or '..')")
     desc = data.get("description", "")
-    if not isinstance(desc, str):
-        raise _err(path, f"description = {desc!r} is invalid; allowed: a string")
+    try:
+        check_text("description", desc, DESCRIPTION_MAX // 2)
+    except InputError as e:
+        raise _err(path, str(e).removeprefix("case: ")) from None
     report = data.get("report", True)
     if not isinstance(report, bool):
         raise _err(path, f"report = {report!r} is invalid; allowed: true or false")
@@ -361,12 +369,16 @@ def load_sweep(path: str | Path) -> Sweep:
             raise _err(path, f"case #{idx + 1} ({label}): {msg}") from None
         h8 = config_hash(case_config(case))[:8]
         cname = _slug(name, slug_parts, h8)
-        if not NAME_RE.match(cname) or ".." in cname or "/" in cname:  # cannot happen; belt and braces
+        if not NAME_RE.fullmatch(cname) or ".." in cname or "/" in cname:  # cannot happen; belt and braces
             raise _err(path, f"case #{idx + 1}: generated name {cname!r} is unsafe")
         if cname in names:
             raise _err(path, f"cases #{names[cname] + 1} and #{idx + 1} ({label}) are identical; "
                              "allowed: distinct values on every axis")
         names[cname] = idx
         case = validate({**case_config(case), "name": cname}, source="case")
+        try:  # the case file the sweep will write must read back as this case: checked before anything is written
+            case_toml(case_config(case))
+        except InputError as e:
+            raise _err(path, f"case #{idx + 1} ({label}): {e}") from None
         sweep.cases.append(SweepCase(name=cname, case=case, varied=varied))
     return sweep

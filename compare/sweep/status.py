@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import time
 from pathlib import Path
@@ -40,7 +41,44 @@ def read_state(out: str | Path) -> dict:
         raise InputError(f"{p}: unreadable sweep state ({e.__class__.__name__})") from None
     if not isinstance(state, dict) or not isinstance(state.get("cases"), dict) or "stages" not in state:
         raise InputError(f"{p}: not a sweep state file (no cases/stages)")
+    check_state(p, state)
     return state
+
+
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # a case or stage name: one safe path component
+_TYPES = {"pid": (int,), "started": (int, float), "updated": (int, float), "state": (str,), "host": (str,),
+          "sweep": (str,), "sweep_file": (str,), "out": (str,)}
+
+
+def _bad(p: Path, where: str, value, allowed: str) -> InputError:
+    shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+    return InputError(f"{p}: {where} = {shown} is invalid; allowed: {allowed}")
+
+
+def check_state(p: Path, st: dict) -> None:
+    """Every field the summary reads has its kind (a hand-edited or foreign file: one line, never a traceback)."""
+    for k, kinds in _TYPES.items():
+        v = st.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, kinds)):
+            raise _bad(p, k, v, "an integer" if kinds == (int,) else "a number" if float in kinds else "a string")
+    if isinstance(st.get("pid"), int) and st["pid"] < 0:
+        raise _bad(p, "pid", st["pid"], "a process id >= 0")
+    stages = st["stages"]
+    if not isinstance(stages, list) or not all(isinstance(x, str) and _NAME.fullmatch(x) for x in stages):
+        raise _bad(p, "stages", stages, "a list of stage names")
+    for case, entry in st["cases"].items():
+        if not _NAME.fullmatch(case) or ".." in case:
+            raise _bad(p, "case name", case, "a case directory name (letters, digits, '_', '-', '.')")
+        if not isinstance(entry, dict):
+            raise _bad(p, f"cases.{case}", entry, "a table of stage → {status, reason, ...}")
+        for stage, cur in entry.items():
+            if not isinstance(cur, dict) or not isinstance(cur.get("status", ""), str) or \
+                    not isinstance(cur.get("reason", ""), str):
+                raise _bad(p, f"cases.{case}.{stage}", cur, "a table {status: string, reason: string, ...}")
+    rep = st.get("report")
+    if rep is not None and (not isinstance(rep, dict) or not all(isinstance(rep.get(k, ""), str)
+                                                                 for k in ("status", "reason", "path"))):
+        raise _bad(p, "report", rep, "a table {status, reason, path: strings}")
 
 
 def _alive(pid: int) -> bool:

@@ -25,7 +25,7 @@ def hydrostatic_profile(model, height: float, mean_density: float, nfine: int = 
         # integrate ln ρ (d ln ρ/dz = a_rest/c²): stays positive however thin the gas gets
         # above a dense bed (integrating ρ itself undershoots to ρ < 0 there)
         def f(_z, y):
-            rho = math.exp(y[0])
+            rho = math.exp(min(y[0], 700.0))  # exp(>709) overflows; a density that large already failed
             c2 = model.eos(rho, p)[1]
             return [float(model.rest_acceleration(rho)) / c2]
 
@@ -35,7 +35,10 @@ def hydrostatic_profile(model, height: float, mean_density: float, nfine: int = 
         return np.exp(sol.y[0])
 
     def mean_minus(r0):
-        prof = shoot(r0)
+        try:
+            prof = shoot(r0)
+        except (ArithmeticError, ValueError):
+            prof = None
         if prof is None:
             return 1.0
         return np.trapezoid(prof, z) / height - mean_density
@@ -45,8 +48,26 @@ def hydrostatic_profile(model, height: float, mean_density: float, nfine: int = 
     if mean_minus(hi) < 0:
         raise InputError(f"continuum.mean_density = {mean_density:.4g} cannot be held at rest below the "
                          f"pressure law's limit rho_max = {model.rho_max:.4g}; allowed: a smaller mean density or b")
-    r0 = brentq(mean_minus, lo, hi, xtol=1e-15, rtol=1e-14, maxiter=200)
-    return z, shoot(r0)
+    with np.errstate(all="ignore"):
+        try:
+            r0 = brentq(mean_minus, lo, hi, xtol=1e-15, rtol=1e-14, maxiter=200)
+            prof = shoot(r0)
+        except (ArithmeticError, ValueError, RuntimeError):  # overflow, no sign change, no convergence
+            prof = None
+    if prof is None or not np.all(np.isfinite(prof)) or not np.all(prof > 0):
+        raise no_rest_state(model, height, mean_density)
+    return z, prof
+
+
+def no_rest_state(model, height: float, mean_density: float) -> InputError:
+    """The one line for parameters whose bed at rest overflows or has no solution (e.g. T = 1e-300, tau = 1e-9)."""
+    vals = getattr(model, "values", None) or {}
+    shown = ", ".join(f"{k} = {v:.4g}" for k, v in vals.items() if isinstance(v, (int, float)))
+    name = getattr(model, "name", "")
+    return InputError(f"model {name} ({shown}): no bed at rest of mean density {mean_density:.4g} in a box "
+                      f"{height:.4g} high (the hydrostatic profile overflows or has no solution); allowed: "
+                      "parameters whose pressure holds the bed up (a larger temperature or sound speed, a "
+                      "longer relaxation time)")
 
 
 def cell_averages(z: np.ndarray, prof: np.ndarray, nz: int, height: float) -> np.ndarray:
