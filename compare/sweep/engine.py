@@ -32,7 +32,8 @@ from granconv.errors import InputError
 
 from compare.sweep.file import SEED_STAGE, Sweep
 from compare.sweep.status import n_failed, table, write_state
-from compare.sweep.tasks import DEPENDS, OK, STAGES, StageCrash, kill_stale, run_stage
+from compare.sweep.tasks import (DEPENDS, OK, STAGES, SWEEP_DIR_ENV, SWEEP_RUN_ENV, StageCrash, kill_leftovers,
+                                 run_stage)
 
 DUMP_BYTES_PER_GRAIN_FRAME = 120   # `dump custom` text line: id type x y z vx vy vz radius
 H5_BYTES_PER_GRAIN_FRAME = 56      # particles.h5: position + velocity float64, id
@@ -387,8 +388,10 @@ def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | 
     check_out_dir(out)
     lock = lock_out_dir(out)
     try:
-        kill_stale(f"{out}/", prefix=True, log=lambda m: print(f"granconv sweep: {m}", file=sys.stderr))
-        kill_stale(f"{out}::report")
+        # we hold OUT's lock: any process still working for exactly OUT is a killed run's
+        run_id = f"{os.getpid()}-{time.time_ns()}"
+        kill_leftovers({SWEEP_DIR_ENV: str(out)}, {SWEEP_RUN_ENV: run_id},
+                       log=lambda m: print(f"granconv sweep: {m}", file=sys.stderr))
         dirs = prepare(sweep, out)
         need = estimate_dem_bytes(sweep, out, keep_dumps, workers or (os.cpu_count() or 1))
         free = _free_bytes(out)
@@ -396,12 +399,12 @@ def run_sweep(sweep: Sweep, out: Path, scheduler: str = "local", workers: int | 
             print(f"granconv sweep: warning: the DEM runs need about {need / 1e9:.2f} GB "
                   f"({'with' if keep_dumps else 'without'} raw dumps kept) but {out} has {free / 1e9:.2f} GB free",
                   file=sys.stderr)
-        return _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security)
+        return _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security, run_id)
     finally:
         os.close(lock)
 
 
-def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None) -> int:
+def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None, run_id="") -> int:
     state = {"sweep": sweep.name, "sweep_file": str(sweep.path), "out": str(out), "pid": os.getpid(),
              "host": socket.gethostname(), "started": time.time(), "state": "starting",
              "stages": list(sweep.task_stages()), "estimated_dem_bytes": need,
@@ -421,7 +424,6 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None) 
     def on_term(signum, frame):
         raise KeyboardInterrupt
     old = signal.signal(signal.SIGTERM, on_term)
-    run_id = f"{os.getpid()}-{int(time.time())}"
     futs, meta = {}, {}
     try:
         print(f"granconv sweep {sweep.name}: {len(sweep.cases)} cases x {len(sweep.task_stages())} stages on {desc}; "
@@ -434,6 +436,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None) 
             for stage in sweep.task_stages():
                 deps = [cf[d] for d in stage_depends(sweep, stage) if d in cf]
                 spec = _stage_spec(sweep, cdir, sc.name, stage, keep_dumps)
+                spec["env"] = {SWEEP_DIR_ENV: str(out), SWEEP_RUN_ENV: run_id}
                 res = {"MPI": sweep.dem_ranks} if base_stage(stage) == "dem" else None
                 f = client.submit(run_stage, spec, *deps, key=f"sweep_{stage}-{tokenize(sc.name, run_id)}",
                                   resources=res, retries=sweep.retries, pure=False,
@@ -442,7 +445,7 @@ def _run(sweep, out, dirs, scheduler, workers, keep_dumps, need, security=None) 
                 futs[f.key] = f
                 meta[f.key] = (sc.name, stage, [cf[d].key for d in stage_depends(sweep, stage) if d in cf])
         _follow(client, futs, meta, state, out, sweep)
-        _report(client, sweep, out, state)
+        _report(client, sweep, out, state, {SWEEP_DIR_ENV: str(out), SWEEP_RUN_ENV: run_id})
         state["state"] = "finished"
         write_state(out, state)
     except KeyboardInterrupt:
@@ -490,7 +493,7 @@ def _follow(client, futs, meta, state, out, sweep) -> None:
     write_state(out, state)
 
 
-def _report(client, sweep, out, state) -> None:
+def _report(client, sweep, out, state, env=None) -> None:
     if not sweep.report:
         return
     if "compare" not in sweep.stages:
@@ -504,7 +507,7 @@ def _report(client, sweep, out, state) -> None:
     spec = {"case": "(sweep)", "stage": "report", "case_dir": str(out),
             "argv": ["report", *[str(out / c) for c in complete], "--out", str(out / "report"),
                      *sweep.options.get("report", [])],
-            "inputs": inputs, "outputs": ["report/index.html"], "options": {}}
+            "inputs": inputs, "outputs": ["report/index.html"], "options": {}, "env": dict(env or {})}
     f = client.submit(run_stage, spec, key=f"report-{os.getpid()}-{time.time()}", pure=False,
                       retries=sweep.retries)
     try:

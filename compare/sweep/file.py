@@ -258,8 +258,68 @@ def _options(path, data: dict, stages: tuple) -> dict:
         if not isinstance(args, list) or not all(isinstance(a, str) and OPTION_RE.fullmatch(a) for a in args):
             raise _err(path, f"options.{st} = {args!r} is invalid; allowed: a list of single words "
                              "(letters, digits, _ . , : = + -)")
+        _check_option_words(path, st, args)
         out[st] = list(args)
     return out
+
+
+# stage → its `granconv` subcommand; options naming these destinations are refused: the sweep alone
+# decides where every stage reads and writes (an option --out=.. once wrote the report outside the sweep)
+CLI_OF = {"dem": "dem", "cg": "cg", "fit_A": "fit", "fit_B": "fit", "solve_A": "solve", "solve_B": "solve",
+          "stability_A": "stability", "compare": "compare", "report": "report"}
+LOCATION_DESTS = {"out", "case", "fit", "status", "docs", "input_hash"}
+_NUMBER = re.compile(r"-?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _stage_parser(stage: str):
+    import argparse
+    import importlib
+
+    from granconv.cli import SUBCOMMANDS
+
+    module = dict((n, m) for n, m, _ in SUBCOMMANDS)[CLI_OF[stage]]
+    p = argparse.ArgumentParser(add_help=False)
+    importlib.import_module(module).add_arguments(p)
+    return p
+
+
+def _option_actions(parser, flag: str) -> list:
+    """The parser's actions a flag word selects, as argparse would (exact, else a unique prefix)."""
+    exact = parser._option_string_actions.get(flag)
+    if exact is not None:
+        return [exact]
+    if not flag.startswith("--"):
+        return []
+    return list({id(a): a for o, a in parser._option_string_actions.items() if o.startswith(flag)}.values())
+
+
+def _check_option_words(path, st: str, args: list) -> None:
+    """Every option word is a flag of the stage (or a flag's value) that does not choose a location."""
+    parser, wants_value = None, False
+    for w in args:
+        if w in (".", "..") or ".." in w or w.startswith("~"):
+            raise _err(path, f"options.{st}: {w!r} looks like a path; allowed: options that name no file or "
+                             "directory (the sweep decides where every stage reads and writes)")
+        if wants_value or _NUMBER.fullmatch(w):
+            if not wants_value:
+                raise _err(path, f"options.{st}: {w!r} is not an option of this stage (a value without its flag)")
+            wants_value = False
+            continue
+        if not w.startswith("-"):  # a stray positional would become one of the stage's own paths
+            raise _err(path, f"options.{st}: {w!r} is not an option of this stage (a word without its flag); "
+                             "allowed: --flag value or --flag=value")
+        parser = parser or _stage_parser(st)
+        flag = w.split("=", 1)[0]
+        acts = _option_actions(parser, flag)
+        if len(acts) != 1:
+            known = sorted(o for o, a in parser._option_string_actions.items()
+                           if o.startswith("--") and a.dest not in LOCATION_DESTS)
+            raise _err(path, f"options.{st}: {flag!r} is {'ambiguous' if acts else 'not an option of this stage'}; "
+                             f"allowed: {', '.join(known)}")
+        if acts[0].dest in LOCATION_DESTS:
+            raise _err(path, f"options.{st}: {flag!r} chooses a file or directory; allowed: options that name no "
+                             "file or directory (the sweep decides where every stage reads and writes)")
+        wants_value = "=" not in w and acts[0].nargs != 0
 
 
 def load_sweep(path: str | Path) -> Sweep:

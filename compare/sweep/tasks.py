@@ -4,7 +4,7 @@ Worker-side and self-contained (workers import only this module). A task
 
 1. refuses to start if an upstream stage did not succeed (status "blocked");
 2. kills leftovers of an earlier, killed sweep still running this very stage
-   (processes tagged with this stage's marker in their environment);
+   (processes whose environment holds exactly this stage's marker; never by path prefix);
 3. checks its inputs are complete artifacts (never reads a partial file);
 4. skips the stage when the runner's ledger says its outputs were made from
    exactly these inputs ("up-to-date"); otherwise runs `granconv STAGE ...` with
@@ -30,7 +30,9 @@ from pathlib import Path
 
 OK = ("done", "up-to-date")
 UNAVAILABLE_MARK = "is not available in this build"
-MARKER_ENV = "GRANCONV_SWEEP_STAGE"
+MARKER_ENV = "GRANCONV_SWEEP_STAGE"   # CASE_DIR::STAGE of the task that started the process
+SWEEP_DIR_ENV = "GRANCONV_SWEEP_DIR"  # the sweep directory (resolved) the process works for
+SWEEP_RUN_ENV = "GRANCONV_SWEEP_RUN"  # the id of the sweep run that started it
 CLI_ENV = "GRANCONV_SWEEP_CLI"  # command that runs a stage (default: this Python's `-m granconv.cli`)
 
 
@@ -88,35 +90,64 @@ def digest(path: Path) -> str | None:
     return f"sha:{file_hash(path)}"
 
 
-def _stale_pids(marker: str, prefix: bool = False) -> list[int]:
-    """PIDs on this host whose environment carries `marker` (or a marker starting with it)."""
-    pids = []
-    needle = f"{MARKER_ENV}={marker}".encode() + (b"" if prefix else b"\0")
-    me = os.getpid()
-    for d in Path("/proc").glob("[0-9]*"):
+def _environ(pid: int) -> dict:
+    """The environment a process was started with ({} if it is gone or not ours to read)."""
+    try:
+        raw = Path(f"/proc/{pid}/environ").read_bytes()
+    except OSError:
+        return {}
+    return dict(kv.split(b"=", 1) for kv in raw.split(b"\0") if b"=" in kv)
+
+
+def _matches(env: dict, match: dict, unless: dict) -> bool:
+    return all(env.get(k.encode()) == v.encode() for k, v in match.items()) and \
+        not any(env.get(k.encode()) == v.encode() for k, v in unless.items())
+
+
+def leftover_pids(match: dict, unless: dict | None = None) -> list[int]:
+    """PIDs on this host whose environment holds every `match` variable with exactly that value
+    (never a prefix: a sweep in OUT/inner is not a leftover of a sweep in OUT), except those
+    holding an `unless` value (e.g. the current run's id)."""
+    me, out = os.getpid(), []
+    for d in Path("/proc").glob("[0-9]*") if Path("/proc").is_dir() else ():
         try:
             pid = int(d.name)
-            if pid == me:
-                continue
-            env = (d / "environ").read_bytes() + b"\0"
-            if env.startswith(needle) or b"\0" + needle in env:
-                pids.append(pid)
-        except (OSError, ValueError):
+        except ValueError:
             continue
-    return pids
+        if pid != me and _matches(_environ(pid), match, unless or {}):
+            out.append(pid)
+    return out
 
 
-def kill_stale(marker: str, log=None, prefix: bool = False) -> list[int]:
-    """SIGKILL the processes (by pid) tagged with this stage's marker: leftovers of a killed run."""
-    pids = _stale_pids(marker, prefix) if Path("/proc").is_dir() else []
-    for pid in pids:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
+def _kill_exact(pid: int, match: dict, unless: dict) -> bool:
+    """SIGKILL pid if it still is the process that matched: a pidfd pins the process, its environment
+    is read again through it, so a reused pid is never hit."""
+    try:
+        fd = os.pidfd_open(pid)
+    except OSError:
+        return False
+    try:
+        if not _matches(_environ(pid), match, unless):
+            return False
+        signal.pidfd_send_signal(fd, signal.SIGKILL)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def kill_leftovers(match: dict, unless: dict | None = None, log=None) -> list[int]:
+    """Kill the processes `leftover_pids(match, unless)` finds: leftovers of a killed run."""
+    pids = [p for p in leftover_pids(match, unless) if _kill_exact(p, match, unless or {})]
     if pids and log:
         log(f"killed leftover processes of an interrupted run: {pids}")
     return pids
+
+
+def kill_stale(marker: str, log=None) -> list[int]:
+    """Kill the processes tagged with exactly this stage's marker (CASE_DIR::STAGE): a killed run's."""
+    return kill_leftovers({MARKER_ENV: marker}, log=log)
 
 
 def code_fingerprint() -> str:
