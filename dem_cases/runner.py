@@ -38,6 +38,33 @@ def find_liggghts() -> str:
     return exe
 
 
+# Open MPI on one host, reachable from nowhere else (docs/reliability.md, "Loopback"): ranks talk
+# through shared memory (btl self,vader: no TCP listener); whatever bootstrap TCP remains is told to
+# use the loopback interface only. A singleton (np = 1) starts no orted at all (isolated).
+MPI_LOOPBACK = {"OMPI_MCA_btl": "self,vader", "OMPI_MCA_btl_tcp_if_include": "lo",
+                "OMPI_MCA_oob_tcp_if_include": "lo", "PMIX_MCA_ptl_base_if_include": "lo"}
+MPI_SINGLETON = {"OMPI_MCA_ess_singleton_isolated": "1"}
+
+
+def mpi_env(np_: int) -> dict:
+    """The environment of a LIGGGHTS run: Open MPI kept on loopback (and no orted for one rank)."""
+    return {**os.environ, **MPI_LOOPBACK, **(MPI_SINGLETON if np_ <= 1 else {})}
+
+
+def _private_network() -> list[str]:
+    """A command prefix running mpirun in its own network namespace with only loopback up, where
+    Open MPI's bootstrap listeners (which bind every address of the host) are unreachable from outside;
+    [] when this host cannot make one."""
+    unshare, ip = shutil.which("unshare"), shutil.which("ip")
+    if not unshare or not ip:
+        return []
+    flags = ["--net"] if os.geteuid() == 0 else ["--net", "--map-root-user"]
+    probe = subprocess.run([unshare, *flags, ip, "link", "set", "lo", "up"], capture_output=True)
+    if probe.returncode:
+        return []
+    return [unshare, *flags, "sh", "-c", f'{ip} link set lo up && exec "$@"', "sh"]
+
+
 def command(exe: str, deck: str, log: str, np_: int) -> list[str]:
     base = [exe, "-in", deck, "-log", log, "-echo", "log", "-nocite"]
     if shutil.which("stdbuf"):
@@ -48,7 +75,7 @@ def command(exe: str, deck: str, log: str, np_: int) -> list[str]:
     if not mpirun:
         raise InputError("--np > 1 needs mpirun; install it with `sudo apt-get install openmpi-bin`")
     extra = ["--allow-run-as-root"] if os.geteuid() == 0 else []
-    return [mpirun, *extra, "--oversubscribe", "-np", str(np_), *base]
+    return [*_private_network(), mpirun, *extra, "--oversubscribe", "-np", str(np_), *base]
 
 
 def _die_with_parent():
@@ -168,7 +195,7 @@ def run_liggghts(dem_dir: Path, deck_name: str, log_name: str, screen_name: str,
     watch = LogWatcher(log, p, total_mass)
     t0 = time.time()
     with open(dem_dir / screen_name, "w") as screen:
-        proc = subprocess.Popen(cmd, cwd=dem_dir, stdout=screen, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen(cmd, cwd=dem_dir, stdout=screen, stderr=subprocess.STDOUT, env=mpi_env(np_),
                                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         try:
             while True:
