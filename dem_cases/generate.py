@@ -26,7 +26,8 @@ WALLS = "dump.walls"
 VIRIAL = "dump.virial"   # a resumed run writes dump.virial.<restart step> (fix ave/time cannot append)
 PLATE = "plate"           # plate/bottom_<step>.stl
 MESH_DIR = "mesh"
-RESTART_PATTERN = "restart.*.bin"  # one file per checkpoint, named by step
+RESTART_PATTERN = "restart.*.bin"  # one file per segment boundary, named by its step
+RESTART_NEXT = "restart.next.bin"  # what a segment writes; renamed to restart.<its end step>.bin once it succeeded
 FACES = ("bottom", "lid", "left", "right", "front", "back")
 
 
@@ -37,7 +38,7 @@ def template_text(name: str) -> str:
 def template_bundle() -> dict:
     """Every template's text (hashed into the stage's input hash)."""
     names = ["vibrated_bed.in", "walls_box.in", "walls_mesh.in", "drive_box.in", "drive_lab.in", "contacts.in", "contact_computes.in", "euler.in",
-             "create.in", "resume.in", "insert.in", "settle.in"]
+             "create.in", "resume.in", "insert.in", "settle.in", "vibrate.in"]
     return {n: template_text(n) for n in names}
 
 
@@ -77,12 +78,16 @@ class Deck:
     uses_mesh: bool
 
 
-def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None = None) -> Deck:
-    """The LIGGGHTS input for this case: box or lab frame, contacts optional.
+def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None = None,
+               end_step: int | None = None, restart_out: str = RESTART_NEXT) -> Deck:
+    """The LIGGGHTS input of one segment of the run: box or lab frame, contacts optional.
 
-    With `resume_from` (a restart file name written during the vibration of an interrupted
-    box-frame run) the deck reads it instead of inserting and settling, and appends to the dumps.
+    Without `resume_from` the segment creates the box, inserts and settles the grains and, if
+    `end_step` lies beyond the settling (p.pre_steps), vibrates up to it; with `resume_from` (the
+    restart file of the previous segment's end) it reads that instead and vibrates up to `end_step`,
+    appending to the dumps. Every segment ends by writing `restart_out`.
     """
+    end_step = p.pre_steps + p.vib_steps if end_step is None else end_step
     if resume_from is not None and p.frame == "lab":
         raise ValueError("lab-frame runs restart cleanly (the mesh phase is not in the restart file)")
     g = case["grains"]
@@ -112,10 +117,10 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
         "ins_every": p.insert_every, "ins_vel": _fmt(p.insert_velocity),
         "thermo_every": p.thermo_every, "warn_fraction": _fmt(max(0.2, 1.05 * p.timestep_fraction)),
         "pre_steps": p.pre_steps, "vib_steps": p.vib_steps, "dump_every": p.dump_every,
-        "dump_file": DUMP, "restart_every": p.restart_every,
-        "restart_pattern": RESTART_PATTERN, "restart_final": "restart.final",
-        "end_step": p.pre_steps + p.vib_steps, "append": "yes" if resume_from else "no",
+        "dump_file": DUMP, "restart_out": restart_out,
+        "end_step": end_step, "append": "yes" if resume_from else "no",
         "restart_file": resume_from or "",
+        "segment": (f"from {resume_from}" if resume_from else "from scratch") + f" to step {end_step}",
         "width": _fmt(p.width), "gap": _fmt(p.gap), "height": _fmt(p.height), "mesh_dir": MESH_DIR,
         "gamma": _fmt(p.gamma), "omega": _fmt(p.omega), "amplitude": _fmt(p.amplitude),
         "period": _fmt(p.period), "plate_v0": _fmt(p.amplitude * p.omega),
@@ -134,4 +139,6 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
     v["contacts"] += "\n" + (sub("euler.in") if case["run"]["euler_check"] else "# no fix ave/euler (run.euler_check = false)")
     v["plate_dump"] = (f"dump            plate all mesh/stl {p.dump_every} {PLATE}/bottom_*.stl bottom"
                        if lab else "# box frame: walls do not move")
+    v["vibrate_block"] = (sub("vibrate.in") if end_step > p.pre_steps else
+                          "# this segment ends with the settled bed (vibration starts from its restart file)")
     return Deck(Template(template_text("vibrated_bed.in")).substitute(v), uses_mesh)

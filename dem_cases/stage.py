@@ -5,8 +5,10 @@
 
 The lifecycle (`granconv.stage`) skips an up-to-date particles.h5, sets aside one made from
 other inputs and writes atomically. CASE_DIR/dem/ is the DEM's own scratch directory with its
-resume state (`run.json`): a run killed midway restarts the DEM cleanly, resumes a box-frame
-vibration from its newest complete restart file, or, if LIGGGHTS had finished, only re-ingests.
+resume state (`run.json`): the run proceeds in restart-bounded segments (`segments`), each a fresh
+LIGGGHTS started from the previous one's restart file, so a run killed midway resumes after its last
+completed segment along exactly the path an uninterrupted run takes (bit-identical particles.h5);
+a lab-frame run restarts cleanly; if LIGGGHTS had finished, the rerun only re-ingests.
 """
 from __future__ import annotations
 
@@ -28,41 +30,38 @@ from dem_cases.dumpread import truncate_from_step
 from dem_cases.euler import EULER_DIR
 from dem_cases.ingest import ingest
 from dem_cases.params import plan
-from dem_cases.runner import _THERMO, find_liggghts, run_liggghts
+from dem_cases.runner import find_liggghts, run_liggghts
 
-DEM_STAGE_VERSION = 1  # bump when the ingest or the run protocol changes the output
+DEM_STAGE_VERSION = 2  # bump when the ingest or the run protocol changes the output (2: restart-bounded segments)
 STATE = "run.json"     # CASE_DIR/dem/run.json: input hash and status of the LIGGGHTS run
 
 
 def read_run_state(dem: Path) -> dict:
     try:
-        return json.loads((dem / STATE).read_text())
+        st = json.loads((dem / STATE).read_text())
     except (OSError, ValueError):
         return {}
+    return st if isinstance(st, dict) else {}
 
 
-def resume_point(dem: Path, p) -> int | None:
-    """The step of the newest restart file of an interrupted box-frame vibration that is surely complete.
+def segments(p) -> list[tuple[int, int]]:
+    """(start step, end step) of each segment of the run, each a fresh LIGGGHTS process.
 
-    LAMMPS writes restart files before the thermo line of the same step, so a restart at step R
-    is complete when the log shows a thermo step beyond R. Lab-frame runs never resume (the
-    wiggle phase of fix move/mesh restarts at its definition).
+    Box frame: insertion and settling (0 → p.pre_steps), then the vibration in pieces of
+    p.restart_every steps; every segment after the first starts from the restart file the one
+    before it wrote. An uninterrupted run and one resumed after a kill take exactly the same
+    path (LIGGGHTS does not continue bit-identically across a restart, so the uninterrupted run
+    crosses the same restarts). Lab frame: one segment (the wiggle phase of fix move/mesh is not
+    in a restart file), so a killed lab-frame run restarts cleanly — also the same path.
     """
-    if p.frame != "box" or not (dem / gen.LOG).is_file():
-        return None
-    last = 0
-    for ln in (dem / gen.LOG).read_text(errors="replace").splitlines():
-        m = _THERMO.match(ln)
-        if m:
-            last = max(last, int(m.group(1)))
-    steps = []
-    for f in dem.glob("restart.*.bin"):
-        try:
-            steps.append(int(f.name.split(".")[1]))
-        except (IndexError, ValueError):
-            pass
-    ok = [s for s in steps if p.pre_steps < s < last and s < p.pre_steps + p.vib_steps]
-    return max(ok) if ok else None
+    end = p.pre_steps + p.vib_steps
+    if p.frame != "box":
+        return [(0, end)]
+    return [(0, p.pre_steps)] + [(s, min(s + p.restart_every, end)) for s in range(p.pre_steps, end, p.restart_every)]
+
+
+def restart_name(step: int) -> str:
+    return f"restart.{step}.bin"
 
 
 def _load(case) -> dict:
@@ -116,57 +115,102 @@ class DemStage(Stage):
             self.log(f"LIGGGHTS output in {self.dem} is complete for these inputs; ingesting only")
             stats = st.get("stats", {})
         else:
-            stats = self._run_liggghts(self._deck(st))
+            stats = self._run_liggghts(st)
         self.t_liggghts = time.time()
         return stats
 
-    def _deck(self, st: dict):
-        """The input deck: resuming an interrupted box-frame run, else a fresh run in an emptied dem/."""
+    def _first_segment(self, st: dict) -> int:
+        """Index of the segment to run first: after the last one an interrupted run of these inputs
+        (same ranks) completed, whose restart file is there; else 0 in an emptied dem/."""
         h, p, dem = self.input_hash(), self.plan, self.dem
-        resume = resume_point(dem, p) if st.get("input_hash") == h and st.get("status") == "running" else None
-        if resume is not None:
-            self.log(f"{dem} holds an interrupted run; resuming from its restart at step {resume} "
-                     f"(cycle {(resume - p.pre_steps) // p.steps_per_cycle} of {p.cycles})")
-            for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
-                truncate_from_step(dem / name, resume)
-            n = 1
-            while (dem / f"log.interrupted-{n}.liggghts").exists():
-                n += 1
-            (dem / gen.LOG).rename(dem / f"log.interrupted-{n}.liggghts")
-            return gen.build_deck(self.case, p, h, resume_from=f"restart.{resume}.bin")
+        segs = segments(p)
+        done = st.get("segment_done") if st.get("input_hash") == h and st.get("status") == "running" else None
+        if isinstance(done, int) and not isinstance(done, bool) and 0 <= done < len(segs) - 1 \
+                and st.get("np") == self.np and (dem / restart_name(segs[done][1])).is_file():
+            step = segs[done][1]
+            self.log(f"{dem} holds an interrupted run; resuming from its restart at step {step} (segment "
+                     f"{done + 2} of {len(segs)}, cycle {max(0, step - p.pre_steps) // p.steps_per_cycle} of {p.cycles})")
+            if (dem / gen.LOG).is_file():  # the killed segment's log: kept beside the new one
+                n = 1
+                while (dem / f"log.interrupted-{n}.liggghts").exists():
+                    n += 1
+                os.replace(dem / gen.LOG, dem / f"log.interrupted-{n}.liggghts")
+            return done + 1
         if dem.exists() and any(dem.iterdir()):
             why = "an interrupted run" if st.get("input_hash") == h else "other inputs"
             extra = " (lab frame: no resume)" if p.frame == "lab" and st.get("input_hash") == h else ""
             self.log(f"{dem} holds {why}; restarting the DEM cleanly{extra}")
             shutil.rmtree(dem)
         dem.mkdir(parents=True, exist_ok=True)
-        return gen.build_deck(self.case, p, h)
+        return 0
 
-    def _run_liggghts(self, deck) -> dict:
+    def _start_segment(self, start: int) -> str | None:
+        """Make dem/ what the segment from `start` expects, the same after a kill as without one:
+        the dumps hold exactly the frames before `start` (the segment writes its first frame itself),
+        no virial file of this or a later segment. Returns the restart file it starts from."""
+        dem = self.dem
+        if start == 0:
+            return None
+        for name in (gen.DUMP, gen.PAIRS, gen.WALLS):
+            truncate_from_step(dem / name, start)
+        for f in dem.glob(gen.VIRIAL + ".*"):
+            if f.name.split(".")[-1].isdigit() and int(f.name.split(".")[-1]) >= start:
+                f.unlink()
+        for f in (dem / EULER_DIR).glob("*") if (dem / EULER_DIR).is_dir() else ():
+            if f.stem.split("_")[-1].isdigit() and int(f.stem.split("_")[-1]) >= start:
+                f.unlink()
+        return restart_name(start)
+
+    def _run_liggghts(self, st: dict) -> dict:
+        """Every segment not yet done, each a fresh LIGGGHTS from the previous segment's restart file."""
         h, p, dem = self.input_hash(), self.plan, self.dem
-        (dem / gen.INPUT).write_text(deck.text)
-        if deck.uses_mesh:
-            gen.write_meshes(dem, p)
-        if p.frame == "lab":
-            (dem / gen.PLATE).mkdir(exist_ok=True)
-        if self.case["run"]["euler_check"]:
-            (dem / EULER_DIR).mkdir(exist_ok=True)
-        write_json_atomic(dem / STATE, {"input_hash": h, "status": "running", "np": self.np})
+        segs = segments(p)
+        first = self._first_segment(st)
+        if first == 0:
+            gen.write_meshes(dem, p)  # harmless when the walls are primitives; resumed segments need them
+            if p.frame == "lab":
+                (dem / gen.PLATE).mkdir(exist_ok=True)
+            if self.case["run"]["euler_check"]:
+                (dem / EULER_DIR).mkdir(exist_ok=True)
         self.log(f"{p.n_grains} grains, {p.frame} frame, dt = {p.dt:.4g} s ({p.timestep_fraction:.3f} Rayleigh "
                  f"time), {p.steps_per_cycle} steps/cycle, {p.cycles} cycles, {p.pre_steps} insertion+settling "
-                 f"steps, np = {self.np}")
+                 f"steps, np = {self.np}, {len(segs)} segments")
         bar = self.progress_bar(total=p.cycles, unit="cycle", desc=f"DEM {p.frame} frame", leave=True,
                                 bar_format="{l_bar}{bar}| {n:.0f}/{total} cycles [{elapsed}<{remaining}]")
+        stats = {"wall_s": 0.0, "rayleigh_fraction": None, "hertz_fraction": None, "max_ke_per_mass": 0.0,
+                 "loop_times": [], "n_warnings": 0, "warnings": [], "np": self.np, "segments": len(segs)}
+        prior = st.get("stats") if first and isinstance(st.get("stats"), dict) else None
+        stats.update(prior or {})
         try:
-            rs = run_liggghts(dem, gen.INPUT, gen.LOG, gen.SCREEN, p, self.case["derived"]["total_mass_kg"],
-                              np_=self.np, bar=bar)
+            for i in range(first, len(segs)):
+                write_json_atomic(dem / STATE, {"input_hash": h, "status": "running", "np": self.np,
+                                                "segment_done": i - 1, "stats": stats})
+                self._segment(i, segs[i], bar, stats)
         finally:
             bar.close()
-        stats = {"wall_s": rs.wall_s, "rayleigh_fraction": rs.rayleigh_fraction, "hertz_fraction": rs.hertz_fraction,
-                 "max_ke_per_mass": rs.max_ke_per_mass, "loop_times": rs.loop_times, "n_warnings": len(rs.warnings),
-                 "warnings": rs.warnings[:10], "np": self.np}
         write_json_atomic(dem / STATE, {"input_hash": h, "status": "liggghts_done", "np": self.np, "stats": stats})
         return stats
+
+    def _segment(self, i: int, seg: tuple[int, int], bar, stats: dict) -> None:
+        """One segment: deck, LIGGGHTS, then its restart file renamed to the step it ends at."""
+        p, dem = self.plan, self.dem
+        start, end = seg
+        deck = gen.build_deck(self.case, p, self.input_hash(), resume_from=self._start_segment(start), end_step=end)
+        (dem / gen.INPUT).write_text(deck.text)
+        (dem / gen.RESTART_NEXT).unlink(missing_ok=True)
+        rs = run_liggghts(dem, gen.INPUT, gen.LOG, gen.SCREEN, p, self.case["derived"]["total_mass_kg"],
+                          np_=self.np, bar=bar)
+        os.replace(dem / gen.LOG, dem / f"log.{start}-{end}.liggghts")
+        os.replace(dem / gen.RESTART_NEXT, dem / restart_name(end))
+        if i == len(segments(p)) - 1:
+            shutil.copyfile(dem / restart_name(end), dem / "restart.final")
+        stats["wall_s"] += rs.wall_s
+        stats["rayleigh_fraction"] = rs.rayleigh_fraction or stats["rayleigh_fraction"]
+        stats["hertz_fraction"] = max(rs.hertz_fraction or 0.0, stats["hertz_fraction"] or 0.0) or None
+        stats["max_ke_per_mass"] = max(stats["max_ke_per_mass"], rs.max_ke_per_mass)
+        stats["loop_times"] = list(stats["loop_times"]) + rs.loop_times
+        stats["warnings"] = (list(stats["warnings"]) + rs.warnings)[:10]
+        stats["n_warnings"] += len(rs.warnings)
 
     def particle_attrs(self, stats: dict) -> dict:
         """Root attributes of particles.h5 beside the provenance: units and every number of the run."""
