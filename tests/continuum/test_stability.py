@@ -108,7 +108,7 @@ def test_model_check_rejects_bad_parameters():
 @pytest.mark.parametrize("args,frags", [
     (["--T", "-1"], ["T = -1", "(0, 1e+06]"]),
     (["--R", "0"], ["R = 0", "(0, 1e+09]"]),
-    (["--gamma", "-0.2"], ["gamma", ">= 0"]),
+    (["--gamma", "-0.2"], ["gamma", "[0, 20]"]),
     (["--nz", "20"], ["nz = 20", "nz >="]),
     (["--b", "2.5", "--mean-density", "0.5"], ["b * mean_density", "< 1"]),
     (["--gamma-scan", "1:x:3"], ["--gamma-scan", "LO:HI"]),
