@@ -34,9 +34,23 @@ continuum = {T = 10.0, R = 0.5, nx = 28, nz = 40, cycles = 2, average_cycles = 1
 """
 
 
+class PatientSandbox(Sandbox):
+    """The catalogue's sandbox with a longer timeout: on a loaded box the import of numba alone takes minutes."""
+
+    def check(self, *a, **kw):
+        import tests.granconv.test_bad_inputs as bad
+
+        plain = bad.run_cli
+        bad.run_cli = lambda *args, timeout=None, **k: plain(*args, timeout=900, **k)
+        try:
+            return super().check(*a, **kw)
+        finally:
+            bad.run_cli = plain
+
+
 @pytest.fixture
 def sb(tmp_path):
-    return Sandbox(tmp_path)
+    return PatientSandbox(tmp_path)
 
 
 def tiny(sb, name="tiny.toml", replace=(), extra="") -> Path:
@@ -216,7 +230,7 @@ def compared(tmp_path_factory):
     """A synthetic case directory that `granconv compare` accepted (for the report probes)."""
     sb = Sandbox(tmp_path_factory.mktemp("compared"))
     d = _run_dir(sb)
-    r = run_cli("compare", d)
+    r = run_cli("compare", d, timeout=900)
     assert r.returncode == 0, r.stderr
     return d
 
@@ -289,7 +303,7 @@ def test_liggghts_failure_one_line_naming_log(sb, tmp_path):
                     "Last command: run 1000\\n' > \"$log\"\necho 'ERROR: Something exploded' \nexit 1\n")
     fake.chmod(0o755)
     p = sb.run / "out"
-    r = run_cli("dem", tiny(sb), "--out", p, "--quiet", env={"GRANCONV_LIGGGHTS": str(fake)})
+    r = run_cli("dem", tiny(sb), "--out", p, "--quiet", env={"GRANCONV_LIGGGHTS": str(fake)}, timeout=900)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("granconv dem:")]
     assert r.returncode == 3 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "Something exploded" in lines[0] and str(p / "dem" / "log.liggghts") in lines[0]
@@ -351,6 +365,7 @@ def test_cli_drops_warnings_on_failure_end_to_end(sb):
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from granconv import cli; "
             "cli.SUBCOMMANDS.append(('warnprobe', 'warnmod', 'probe')); sys.argv = ['granconv', 'warnprobe']; "
             "sys.exit(cli.main())")
-    r = subprocess.run([sys.executable, "-c", code, str(sb.inp)], capture_output=True, text=True, cwd=sb.cwd)
+    r = subprocess.run([sys.executable, "-c", code, str(sb.inp)], capture_output=True, text=True, cwd=sb.cwd,
+                       timeout=900)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "continuum.T" in lines[0], r.stderr

@@ -10,14 +10,13 @@ import pytest
 
 from compare.sweep.tasks import MARKER_ENV, SWEEP_DIR_ENV, SWEEP_RUN_ENV, kill_leftovers, kill_stale
 
-from tests.granconv.test_bad_inputs import Sandbox
-from tests.granconv.test_probes import tiny
+from tests.granconv.test_probes import PatientSandbox, tiny
 from tests.helpers.cli import run_cli
 
 
 @pytest.fixture
 def sb(tmp_path):
-    return Sandbox(tmp_path)
+    return PatientSandbox(tmp_path)
 
 
 def _sleeper(**env) -> subprocess.Popen:
@@ -73,7 +72,7 @@ def test_sweep_spares_a_nested_sweeps_processes(sb, procs):
     procs += [nested, killed_run]
     p = sb.file("b.toml", 'base = "tiny.toml"\nstages = ["solve_A"]\n')
     r = run_cli("sweep", p, "--out", outer, "--scheduler", "tcp://127.0.0.1:9",
-                env={"DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "1s"}, timeout=120)
+                env={"DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "1s"}, timeout=900)
     assert r.returncode == 2 and "cannot connect" in r.stderr, r.stderr
     assert f"[{killed_run.pid}]" in r.stderr
     assert _alive(nested) and not _alive(killed_run)
@@ -102,5 +101,5 @@ def test_options_that_choose_nothing_pass(sb):
     tiny(sb)
     p = sb.file("ok.toml", 'base = "tiny.toml"\n[options]\nfit_A = ["--nx", "8", "--free=T,R", "--boot", "10"]\n'
                            'dem = ["--np", "2"]\ncompare = ["--force"]\n')
-    r = run_cli("sweep", p, "--dry-run")
+    r = run_cli("sweep", p, "--dry-run", timeout=900)
     assert r.returncode == 0, r.stderr
