@@ -114,8 +114,17 @@ def circulation(solution: Solution) -> float:
 
 
 def _fields_from_U(U: np.ndarray, grid: Grid, floor: float) -> dict:
+    """ρ, j, v of states or averages; with an energy equation also E and the granular temperature T_g.
+
+    Averages of an energy model carry ⟨ρT⟩ as a fifth component (`Scheme.averaged`): T_g = ⟨ρT⟩/⟨ρ⟩, the
+    coarse-graining's definition; a state (four components) gives T = (E − |j|²/2ρ)/ρ."""
     rho, jx, jz = U[..., 0, :, :], U[..., 1, :, :], U[..., 2, :, :]
-    return {"rho": rho, "jx": jx, "jz": jz, "vx": velocity(rho, jx, floor), "vz": velocity(rho, jz, floor)}
+    out = {"rho": rho, "jx": jx, "jz": jz, "vx": velocity(rho, jx, floor), "vz": velocity(rho, jz, floor)}
+    if U.shape[-3] >= 4:
+        out["E"] = U[..., 3, :, :]
+        internal = U[..., 4, :, :] if U.shape[-3] >= 5 else out["E"] - 0.5 * (jx**2 + jz**2) / rho
+        out["T_g"] = velocity(rho, internal, floor)
+    return out
 
 
 def build(case: dict, model: str, *, nx=None, nz=None, integrator=None, backend: str = "numba"):

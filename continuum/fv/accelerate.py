@@ -45,7 +45,9 @@ class Anderson:
     def _weights(self, U):
         w = np.empty(U.shape[0])
         w[0] = 1.0 / max(float(np.max(np.abs(U[0]))), 1e-300)
-        w[1:] = 1.0 / max(float(np.max(np.abs(U[1:]))), 1e-300)
+        w[1:3] = 1.0 / max(float(np.max(np.abs(U[1:3]))), 1e-300)
+        if U.shape[0] > 3:  # an energy equation
+            w[3:] = 1.0 / max(float(np.max(np.abs(U[3:]))), 1e-300)
         return w[:, None, None]
 
     def restart(self):

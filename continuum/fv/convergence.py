@@ -258,10 +258,14 @@ class ConvergenceJudge:
         self.mass_moved.append(self.mass_moved[-1] + moved)
         k = self.periods
         parts = [np.max(np.abs(U_end[0] - U_start[0])) / rho_scale,
-                 np.max(np.abs(U_end[1:] - U_start[1:])) / self.jmax, self._row_flux(k, k + 1)]
+                 np.max(np.abs(U_end[1:3] - U_start[1:3])) / self.jmax, self._row_flux(k, k + 1)]
+        if U_end.shape[0] > 3:  # an energy equation: E relative to its largest value
+            parts.append(np.max(np.abs(U_end[3] - U_start[3])) / max(float(np.max(np.abs(C[3]))), 1e-300))
         if self.prev_C is not None:
             parts += [np.max(np.abs(C[0] - self.prev_C[0])) / rho_scale,
-                      np.max(np.abs(C[1:] - self.prev_C[1:])) / self.jmax]
+                      np.max(np.abs(C[1:3] - self.prev_C[1:3])) / self.jmax]
+            if C.shape[0] > 3:
+                parts += [np.max(np.abs(C[3:] - self.prev_C[3:])) / max(float(np.max(np.abs(C[3:]))), 1e-300)]
         else:
             parts.append(math.inf)
         return float(max(parts))

@@ -1,6 +1,7 @@
 """Initial state: the bed at rest in hydrostatic balance (before the drive starts), given mass.
 
-Solves dP(ρ)/dz = ρ a_rest(ρ) (model's pressure law and rest acceleration) on a fine
+Solves dP(ρ)/dz = ρ a_rest(ρ) (model's pressure law — isothermal at the initial temperature for a
+model with an energy equation — and rest acceleration) on a fine
 grid, shoots on ρ(0) so that the mean over the box equals the case's mean density,
 and takes cell averages. An optional smooth perturbation (deterministic, seeded)
 breaks the symmetry for roll-onset runs; the mean is kept exactly.
@@ -18,7 +19,6 @@ from granconv.errors import InputError
 
 def hydrostatic_profile(model, height: float, mean_density: float, nfine: int = 4001):
     """(z, ρ(z)) on a fine grid with ∫ρ dz / H = mean_density."""
-    p = model.eos_params
     z = np.linspace(0.0, height, nfine)
 
     def shoot(r0):
@@ -26,7 +26,7 @@ def hydrostatic_profile(model, height: float, mean_density: float, nfine: int = 
         # above a dense bed (integrating ρ itself undershoots to ρ < 0 there)
         def f(_z, y):
             rho = math.exp(min(y[0], 700.0))  # exp(>709) overflows; a density that large already failed
-            c2 = model.eos(rho, p)[1]
+            c2 = model.rest_c2(rho)
             return [float(model.rest_acceleration(rho)) / c2]
 
         sol = solve_ivp(f, (0.0, height), [math.log(r0)], t_eval=z, rtol=1e-11, atol=1e-12, method="DOP853")
@@ -117,7 +117,7 @@ def perturbation(grid, amplitude: float, seed: int = 12345, periodic: bool = Fal
 
 
 def initial_state(model, grid, mean_density: float, amplitude: float = 0.0, periodic: bool = False) -> np.ndarray:
-    """U0 = (ρ, 0, 0) at rest, hydrostatic, with the exact mean density."""
+    """U0 = (ρ, 0, 0) at rest, hydrostatic, with the exact mean density (and E = ρT0 with an energy equation)."""
     z, prof = hydrostatic_profile(model, grid.height, mean_density)
     col = cell_averages(z, prof, grid.nz, grid.height)
     check_scale_height(col, grid)
@@ -125,6 +125,8 @@ def initial_state(model, grid, mean_density: float, amplitude: float = 0.0, peri
     rho = rho * (1.0 + perturbation(grid, amplitude, periodic=periodic))
     rho *= mean_density / rho.mean()
     model.check_initial(rho)
-    U = np.zeros((3, grid.nz, grid.nx))
+    U = np.zeros((model.nvar, grid.nz, grid.nx))
     U[0] = rho
+    if model.has_energy:  # at rest at the initial temperature: E = ρ T0
+        U[3] = rho * model.T_initial
     return U

@@ -8,7 +8,8 @@
   and the body force, V = the L-stable SDIRK2 viscous step solved exactly (sine/Fourier
   transform for χ = 0, sparse LU otherwise). Only the advective limit remains.
 
-- `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds.
+- `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds
+  (always explicit for a model with an energy equation: its transport depends on the state).
 
 A model with a stiff local source (`has_relax`) gets it as the outermost Strang
 substeps R(dt/2) ... R(dt/2) in both steppers (exact/implicit update from the model).
@@ -30,7 +31,7 @@ class _Base:
     def __init__(self, scheme, cfl: float = 0.4):
         self.s = scheme
         self.cfl = float(cfl)
-        shape = (3, scheme.grid.nz, scheme.grid.nx)
+        shape = (scheme.nvar, scheme.grid.nz, scheme.grid.nx)
         self._U1 = np.empty(shape)
         self._U2 = np.empty(shape)
         self._vx = np.empty(shape[1:])
@@ -53,7 +54,9 @@ class _Base:
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                 # U1 = U + dt L(U)
         s.stage(U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0, viscous)         # U2 = ¾U + ¼(U1 + dt L(U1))
         # (U + 2 U3*)/3, not U/3 + (2/3) U3*: fl(1/3) + fl(2/3) = 1 − 2⁻⁵⁴ would drift the mass systematically
-        return s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous)
+        s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous)
+        s.end_step()
+        return out
 
     def limits(self, rate: float) -> tuple[float, float]:
         """(advective dt limit, viscous dt limit) for the current advective rate."""
@@ -96,7 +99,9 @@ class ExplicitRK2(Explicit):
         s, U1 = self.s, self._U1
         out = np.empty_like(U)
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                  # U1 = U + dt L(U)
-        return s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous)    # (U + U1 + dt L(U1)) / 2
+        s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous)           # (U + U1 + dt L(U1)) / 2
+        s.end_step()
+        return out
 
 
 class IMEX(_Base):
@@ -105,6 +110,9 @@ class IMEX(_Base):
 
     def __init__(self, scheme, cfl: float = 0.4):
         super().__init__(scheme, cfl)
+        if scheme.has_energy:
+            raise InputError(f"continuum.integrator = 'imex' needs a constant viscosity; model {scheme.model.name} "
+                             "has state-dependent transport; allowed: 'auto', 'explicit', 'explicit-rk2'")
         from continuum.fv.viscous import make_viscous  # scipy.fft / sparse: imported only when needed
         m = scheme.model
         self.visc = make_viscous(scheme.grid, m.nu, m.chi, scheme.periodic)
@@ -148,9 +156,13 @@ class Auto(_Base):
         self.imex_steps = 0
 
     def limits(self, rate):
+        if self.s.has_energy:  # state-dependent transport: no implicit step, the explicit limits
+            return self.explicit.limits(rate)
         return (self.cfl / rate if rate > 0 else np.inf), np.inf
 
     def step(self, U, t, dt):
+        if self.s.has_energy:
+            return self.explicit.step(U, t, dt)
         vr = self.s.viscous_rate()
         if vr == 0.0 or dt * vr <= VISC_STABLE:
             return self.explicit.step(U, t, dt)

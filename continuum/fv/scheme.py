@@ -1,6 +1,9 @@
 """The spatial discretisation: model + grid + boundary rule → right-hand side and limits.
 
-State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell averages).
+State U has shape (3, nz, nx): ρ, ρvx, ρvz (conservative finite-volume cell averages); a model that
+declares an energy equation (`has_energy`) adds E = ρ(T + |v|²/2): U is (4, nz, nx), the right-hand side
+is `kernels_energy` (state-dependent transport, cooling, wall losses) and the scheme keeps the discrete
+energy budget of every step (`budget`: work of the body force, bulk dissipation, wall losses).
 `stage` is one Runge–Kutta stage out = (a·U0 + b·(Us + dt·L(Us)))/d with L = −∇·F(U) + ρ a(t)
 (+ the explicit viscous term when asked); `rhs` evaluates L alone. Backends:
 
@@ -23,7 +26,8 @@ from continuum.fv import kernels_numpy
 
 BACKENDS = ("numba", "numba-ops", "numpy")
 
-BAD = {1: "NaN/inf in the state", 2: "density rho <= 0", 3: "density rho >= 1/b (pressure law diverges)"}
+BAD = {1: "NaN/inf in the state", 2: "density rho <= 0", 3: "density rho >= 1/b (pressure law diverges)",
+       4: "temperature T <= 0"}
 
 
 class Scheme:
@@ -46,11 +50,25 @@ class Scheme:
         if not (isinstance(threads, int) and threads >= 1):
             raise InputError(f"threads (GRANCONV_THREADS) = {threads!r} is invalid; allowed: an integer >= 1")
         self.backend, self.threads = backend, threads
+        self.has_energy = bool(getattr(model, "has_energy", False))
+        self.nvar = 4 if self.has_energy else 3
+        if self.has_energy:
+            if backend == "numpy":
+                raise InputError(f"backend = 'numpy' has no energy-equation kernels (model {model.name}); "
+                                 "allowed: 'numba', 'numba-ops'")
+            from continuum.fv.kernels_energy import EnergyKernels
+            self.ek = EnergyKernels(model, grid)
+            self.stage_budget = np.zeros(3)   # the sources of the last L evaluation (work, dissipation, walls)
+            self._b_last = np.zeros(4)        # the budget carried by the last stage's output (+ floor energy)
+            self.budget = np.zeros(4)         # accumulated over the steps taken: work, dissipation, walls, floor
+            self.floor_cells = 0              # cell-stages raised to the temperature floor
+            self.t_min = float(model.temperature_floor)
+            self._diff_rate = 0.0
         # a 1D column (periodic, nx = 1) keeps the operator path: its dedicated column kernel is 7× faster
         # there than the row-sweeping fused stage (measured at nz = 1024: 44 against 297 µs per stage)
-        self.fused = backend == "numba" and not (self.periodic and grid.nx == 1)
+        self.fused = backend == "numba" and not (self.periodic and grid.nx == 1) and not self.has_energy
         self._L = None
-        self._no_src = np.zeros((3, 1, 1))
+        self._no_src = np.zeros((self.nvar, 1, 1))
         self.p = np.asarray(model.eos_params, dtype=np.float64)
         self.rmax = float(model.rho_max)
         shape = (grid.nz, grid.nx)
@@ -65,6 +83,13 @@ class Scheme:
     # ------------------------------------------------------------------ operators
     def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
         g, m = self.grid, self.model
+        if self.has_energy:
+            ax, az = m.body_force(t)
+            self.ek.rhs(U, out, self.stage_budget, g.dx, g.dz, float(ax), float(az), self.p, self.rmax, self.periodic)
+            if self.forcing is not None:
+                self.forcing(t, U, out)
+            self.rhs_calls += 1
+            return out
         self.k.primitives(U[0], U[1], U[2], self.u, self.w, self.c, self.p)
         ax, az = m.body_force(t)
         self.k.hyperbolic(U[0], self.u, self.w, self.c, out[0], out[1], out[2], g.dx, g.dz, float(ax), float(az),
@@ -84,6 +109,14 @@ class Scheme:
                 self._L = np.empty_like(Us)
             L = self.rhs(Us, t, self._L, viscous)
             np.divide(a * U0 + b * (Us + dt * L), d, out=out)
+            if self.has_energy:  # the budget follows the same combination (U0 carries none)
+                carried = 0.0 if Us is U0 else self._b_last
+                b_out = np.zeros(4)
+                b_out[:3] = dt * self.stage_budget
+                self._b_last = b * (carried + b_out) / d
+                added, count = self.ek.floor(out, self.t_min)
+                self._b_last[3] += added * self.grid.dx * self.grid.dz
+                self.floor_cells += count
             return out
         from continuum.fv import kernels_fused as kf
         g, m = self.grid, self.model
@@ -107,8 +140,28 @@ class Scheme:
         self.rhs_calls += 1
         return out
 
+    def end_step(self) -> None:
+        """A Runge–Kutta step is complete: add its energy budget (no-op without an energy equation)."""
+        if self.has_energy:
+            self.budget += self._b_last
+            self._b_last = np.zeros(4)
+
+    def total_energy(self, U: np.ndarray) -> float:
+        return float(np.sum(U[3]) * self.grid.dx * self.grid.dz)
+
+    def averaged(self, U: np.ndarray) -> np.ndarray:
+        """What the time loop averages: U itself, or with an energy equation [ρ, ρvx, ρvz, E, ρT]
+        (the internal energy ρT = E − |ρv|²/2ρ, so that mean temperatures are ⟨ρT⟩/⟨ρ⟩ as in the
+        coarse-graining, without the velocity variance within the averaging window)."""
+        if not self.has_energy:
+            return U
+        return np.concatenate([U, (U[3] - 0.5 * (U[1] ** 2 + U[2] ** 2) / U[0])[None]])
+
     def viscous_rate(self) -> float:
-        """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)."""
+        """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)
+        (with state-dependent transport: that of the last scanned state)."""
+        if self.has_energy:
+            return self._diff_rate
         m = self.model
         return m.nu * (1.0 + m.chi) * 4.0 * (self.idx**2 + self.idz**2)
 
@@ -118,6 +171,10 @@ class Scheme:
     # ------------------------------------------------------------------ checks
     def scan(self, U: np.ndarray) -> tuple[float, int, int, int]:
         """(advective rate Σ(|v|+c)/h, k, i of its max, bad code) — see `BAD`."""
+        if self.has_energy:
+            r, diff, k, i, code = self.ek.scan(U, self.p, self.rmax, self.idx, self.idz)
+            self._diff_rate = float(diff)
+            return float(r), int(k), int(i), int(code)
         if self.fused:
             from continuum.fv.kernels_fused import scan_state
             r, k, i, code = scan_state(self.k.eos, U, self.p, self.rmax, self.idx, self.idz)

@@ -61,7 +61,7 @@ class _Diagnostics:
         st = self.st
         st["mass_drift_max"] = max(st["mass_drift_max"], abs(self.scheme.mass(U) - self.mass0) / self.mass0)
         dev = np.max(np.abs(U - U.mean(axis=2, keepdims=True)), axis=(1, 2))
-        jmax = float(np.max(np.abs(U[1:])))
+        jmax = float(np.max(np.abs(U[1:3])))
         st["nonuniformity_max"] = max(st["nonuniformity_max"], float(dev[0] / self.uni_scale),
                                       float(max(dev[1], dev[2]) / max(jmax, 1e-300)))
         return jmax
@@ -76,9 +76,30 @@ class _Diagnostics:
         return st
 
 
+class _EnergyLedger:
+    """The discrete energy budget at every period end (cumulative from the start; models with energy)."""
+
+    def __init__(self, scheme, U):
+        self.scheme = scheme
+        self.base = scheme.budget.copy()
+        self.series = {"energy": [scheme.total_energy(U)], "potential": [self._potential(U)],
+                       "work": [0.0], "dissipated": [0.0], "wall_loss": [0.0], "floor": [0.0], "floor_cells": [0]}
+
+    def _potential(self, U) -> float:
+        g = self.scheme.grid
+        return float(np.sum(U[0] * g.z[:, None]) * g.dx * g.dz)
+
+    def record(self, U) -> None:
+        b = self.scheme.budget - self.base
+        for key, v in (("energy", self.scheme.total_energy(U)), ("potential", self._potential(U)),
+                       ("work", b[0]), ("dissipated", b[1]), ("wall_loss", b[2]), ("floor", b[3])):
+            self.series[key].append(float(v))
+        self.series["floor_cells"].append(int(self.scheme.floor_cells))
+
+
 def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_hard=1.0, want_integral=True):
     """Steps from t that land exactly on t_edge; returns (U, t_edge, rate, ∫U dt by the trapezoid rule)."""
-    integral = np.zeros_like(U) if want_integral else None
+    integral = np.zeros_like(scheme.averaged(U)) if want_integral else None
     while t < t_edge:
         tau = t_edge - t
         if dt_fixed is not None:
@@ -100,7 +121,7 @@ def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_
             raise scheme.blow_up(tn, k, i, f"CFL violated: Courant number {cfl_now:.3g} > {cfl_hard:g} "
                                            f"after a step dt = {dt:.3g} (unstable growth)")
         if want_integral:
-            integral += (0.5 * dt) * (U + Un)
+            integral += (0.5 * dt) * (scheme.averaged(U) + scheme.averaged(Un))
         diag.step(dt, cfl_now)
         U, t = Un, tn
     return U, t, rate, integral
@@ -117,8 +138,9 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     if abs(n_edges - cycles * nph) > 1e-9:
         raise ValueError("cycles must be a whole number of phase bins")
     first_avg = n_edges - int(average_cycles) * nph
-    bins = np.zeros((nph,) + U0.shape)
-    cyc = np.zeros((int(average_cycles),) + U0.shape)
+    avg_shape = scheme.averaged(np.asarray(U0, dtype=np.float64)).shape  # U's, or U and ρT (energy models)
+    bins = np.zeros((nph,) + avg_shape)
+    cyc = np.zeros((int(average_cycles),) + avg_shape)
     period_bins = np.zeros_like(bins)
     snaps: deque = deque(maxlen=nph)
     bw = TWO_PI / nph
@@ -129,6 +151,7 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     diag = _Diagnostics(scheme, U)
     bar = _progress_bar(scheme, stepper, cycles) if progress else None
     wall0, U_start, jmax, periods = _time.perf_counter(), U.copy(), 0.0, 0
+    ledger = _EnergyLedger(scheme, U) if scheme.has_energy else None
     for e in range(n_edges):
         U, t, rate, integral = advance_to(scheme, stepper, U, t, t0 + (e + 1) * bw, rate, diag,
                                           dt_fixed=dt_fixed, cfl_hard=cfl_hard,
@@ -145,6 +168,8 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
             callback(e, t, U)
         if jb == nph - 1:
             periods += 1
+            if ledger is not None:
+                ledger.record(U)
             if bar is not None:
                 bar.update(1)
             if judge is not None and judge.end_period(U_start, U, period_bins.sum(axis=0) / TWO_PI,
@@ -159,6 +184,8 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     bins /= bw * max(int(average_cycles), 1)
     cyc /= TWO_PI
     st = diag.final(U, t, t0, _time.perf_counter() - wall0)
+    if ledger is not None:
+        st["energy_budget"] = ledger.series
     snap_t = np.array([s[0] for s in snaps])
     snap_U = np.array([s[1] for s in snaps]).reshape((-1,) + U0.shape)
     return RunResult(U, t, bins, cyc, snap_t, snap_U, st, periods)

@@ -20,6 +20,9 @@ A model file is pure data plus small numba functions (importable without the sol
     def grid_criterion(model, grid, periodic_x, key_prefix)  # default: one cell per Stokes layer
     relaxation (model B): relax(rho, vz, t, h, params) (numba, in place), relax_parameters(values, gamma),
                           relaxation_velocity(rho, params) = V0(ρ) of the target V0(ρ)(−1 + Γ sin t)
+    energy equation (model C): ENERGY = True; eos(rho, T, params) -> (P, c²) instead, and
+                          transport, cooling, wall_loss, pressure_slope (numba, of rho, T, params),
+                          initial_temperature(values), temperature_floor(values) (see continuum.models.base)
 
 Adding a model is one new file here — nothing else is edited: the case schema, the solver,
 the stability analysis, both fits, compare and the report read the declaration. Files
@@ -43,6 +46,8 @@ from continuum.models.base import DeclaredModel
 
 MODEL_PATH_ENV = "GRANCONV_MODEL_PATH"
 REQUIRED = ("NAME", "SECTION", "PARAMETERS", "eos", "eos_parameters", "viscosity")
+REQUIRED_ENERGY = ("transport", "cooling", "wall_loss", "pressure_slope", "initial_temperature",
+                   "temperature_floor")
 NOT_MODELS = {"base"}
 
 
@@ -81,7 +86,8 @@ def _discover(path_list: str) -> dict[str, ModuleType]:
     for m in modules:
         if not hasattr(m, "NAME"):
             continue
-        missing = [a for a in REQUIRED if not hasattr(m, a)]
+        missing = [a for a in REQUIRED + (REQUIRED_ENERGY if getattr(m, "ENERGY", False) else ())
+                   if not hasattr(m, a)]
         if missing:
             raise InputError(f"model file {m.__file__}: missing {', '.join(missing)}")
         if m.NAME in found:

@@ -16,6 +16,14 @@ with the flux F built from the model's pressure law P(ρ). A model object suppli
 - `rho_max`              → the density the pressure law forbids reaching (inf if none);
 - `validate_grid(grid)`  → InputError if the grid cannot resolve the model.
 
+A model with an energy equation (`has_energy = True`, declared by `ENERGY = True`, model C) adds a
+fourth conserved variable E = ρ(T + |v|²/2) and replaces the constant viscosity by laws of the state,
+all module-level numba functions of (ρ, T, p) called by `continuum.fv.kernels_energy`:
+`eos(ρ, T, p)` → (P, c²) (c² the adiabatic sound speed), `transport` → (μ, λ, κ), `cooling` → D,
+`wall_loss` → the energy flux into a wall; `pressure_slope(ρ, T, p)` = ∂P/∂ρ|_T and
+`initial_temperature(values)` give the initial bed at rest (isothermal, hydrostatic);
+`temperature_floor(values)` the T the scheme keeps the state above (see `kernels_energy`).
+
 `DeclaredModel(declaration, case)` is that object for a model file `continuum/models/<name>.py`
 (see `continuum.models` for what a declaration holds).
 """
@@ -51,6 +59,13 @@ class ModelBase:
 
     def relax(self, rho, vx, vz, t: float, h: float) -> None:  # pragma: no cover - model B
         """Advance vx, vz in place over h for the stiff local source (no-op by default)."""
+
+    has_energy = False
+    nvar = 3
+
+    def rest_c2(self, rho):
+        """dP/dρ of the bed at rest (the hydrostatic initial profile solves dP/dz = ρ a_rest)."""
+        return self.eos(rho, self.eos_params)[1]
 
     def pressure(self, rho):
         return self.eos(np.asarray(rho, float), self.eos_params)[0]
@@ -141,6 +156,12 @@ class DeclaredModel(ModelBase):
         self.rho_max = float(decl.rho_max(self.values)) if hasattr(decl, "rho_max") else math.inf
         self.has_relax = hasattr(decl, "relax")
         self.relax_params = decl.relax_parameters(self.values, self.gamma) if self.has_relax else None
+        self.has_energy = bool(getattr(decl, "ENERGY", False))
+        if self.has_energy:
+            self.nvar = 4
+            self.transport, self.cooling, self.wall_loss = decl.transport, decl.cooling, decl.wall_loss
+            self.T_initial = float(decl.initial_temperature(self.values))
+            self.temperature_floor = float(decl.temperature_floor(self.values))
 
     def __getattr__(self, name):  # parameter values as attributes: m.T, m.tau
         values = self.__dict__.get("values", {})
@@ -156,6 +177,11 @@ class DeclaredModel(ModelBase):
         if f is not None:
             return f(rho, self.values, self.gamma)
         return self.body_force(0.0)[1] + 0.0 * rho
+
+    def rest_c2(self, rho):
+        if self.has_energy:  # isothermal at the initial temperature
+            return self.decl.pressure_slope(rho, self.T_initial, self.eos_params)
+        return super().rest_c2(rho)
 
     def relax(self, rho, vx, vz, t: float, h: float) -> None:
         self.decl.relax(rho, vz, float(t), float(h), self.relax_params)

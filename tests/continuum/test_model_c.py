@@ -1,157 +1,119 @@
-"""A model added as ONE new file, with no edit anywhere else, runs through every stage.
-
-Model C is model A with a density-dependent temperature T(ρ) = T0(1 + aρ). The test writes its
-declaration into a temporary directory, makes it discoverable with GRANCONV_MODEL_PATH, and runs
-`granconv solve C`, `granconv fit C` (equation-based and forward, on a twin made by the solver),
-`granconv compare --models C` and `granconv report`, all as subprocesses of the real CLI.
-"""
-import json
-import shutil
-
-import pytest
-
-from tests.helpers.cli import assert_one_line_error, run_cli
-
-MODEL_C = '''"""Model C: model A with a density-dependent temperature, P = T0 (1 + a ρ) ρ / (1 − b ρ)."""
+"""Model C (granular hydrodynamics with a temperature equation): closures, manufactured solution,
+energy budget, elastic limit, Haff's law, and the solve through the API on a case."""
 import math
 
-import numba
 import numpy as np
+import pytest
 
-from granconv.schema import parameter
+from continuum.models import declaration, get_model
+from continuum.verification.energy_checks import elastic_relaxation, energy_budget, haff_law
+from continuum.verification.mms_c import model_c, observed_orders, run_mms_c
+from granconv.case import validate
 
-NAME = "C"
-SECTION = "model_c"
-TITLE = "model C: model A with T(rho) = T0 (1 + a rho)"
-PARAMETERS = {
-    "T0": parameter(10.0, 0.0, 1e6, lo_open=True, units="(g/omega)^2", doc="temperature at low density",
-                    fitted=True, role="pressure"),
-    "a": parameter(0.0, 0.0, 100.0, units="1", doc="slope of T(rho) = T0 (1 + a rho)"),
-    "R": parameter(10.0, 0.0, 1e9, lo_open=True, units="1", doc="Reynolds number", fitted=True,
-                   role="inverse_viscosity"),
-    "chi": parameter(0.0, 0.0, 100.0, units="1", doc="bulk-viscosity factor", role="bulk_ratio"),
-    "b": parameter(0.0, 0.0, 100.0, units="1", doc="excluded volume"),
-}
-
-
-@numba.njit(cache=True)
-def eos(rho, params):
-    """P = T0 (1 + a rho) rho / (1 - b rho), c2 = dP/drho (params = [T0, a, b])."""
-    t0, a, b = params[0], params[1], params[2]
-    q = 1.0 / (1.0 - b * rho)
-    return t0 * (1.0 + a * rho) * rho * q, t0 * (1.0 + 2.0 * a * rho - a * b * rho * rho) * q * q
-
-
-def eos_parameters(values):
-    return np.array([values["T0"], values["a"], values["b"]], dtype=np.float64)
-
-
-def viscosity(values):
-    return 1.0 / values["R"], values["chi"]
-
-
-def body_force(t, gamma):
-    return 0.0, gamma * math.sin(t) - 1.0
-
-
-def rho_max(values):
-    return 1.0 / values["b"] if values["b"] > 0 else math.inf
-'''
-
-U5 = 9.81 / (2 * 3.141592653589793 * 5.0) ** 2 * 1000  # one paper length unit at 5 Hz, in mm
-
-
-def case_toml(T0: float, a: float, R: float, b: float = 0.0) -> str:
-    """A 4 × 4 (paper units) box at 5 Hz on a 10 × 10 grid, 4 periods: resolves the Stokes layer at R = 1."""
-    return f'''name = "modelc"
-[drive]
-gamma = 1.2
-frequency_hz = 5.0
-[box]
-width_mm = {4 * U5!r}
-height_mm = {4 * U5!r}
-gap_mm = 1.2
-[grains]
-diameter_mm = 1.0
-[fill]
-layers = 10.0
-[continuum]
-R = 1.0
-mean_density = 0.3
-nx = 10
-nz = 10
-cycles = 4
-average_cycles = 2
-[model_c]
-T0 = {T0!r}
-a = {a!r}
-R = {R!r}
-b = {b!r}
-'''
+U5 = 9.81 / (2 * math.pi * 5.0) ** 2 * 1000  # one paper length unit at 5 Hz, in mm
 
 
 @pytest.fixture(scope="module")
-def model_c_run(tmp_path_factory):
-    """Model C declared in a temporary directory only; solved at the truth T0 = 10, a = 0.5, R = 1."""
-    root = tmp_path_factory.mktemp("model_c")
-    (root / "models").mkdir()
-    (root / "models" / "model_c.py").write_text(MODEL_C)
-    env = {"GRANCONV_MODEL_PATH": str(root / "models")}
-    d = root / "run"
-    d.mkdir()
-    (d / "case.toml").write_text(case_toml(10.0, 0.5, 1.0))
-    p = run_cli("solve", "C", d / "case.toml", "--out", d, env=env)
-    assert p.returncode == 0, p.stderr
-    shutil.copy(d / "solution_C.h5", d / "fields.h5")  # the twin: the solver's own fields as data
-    (root / "prior.toml").write_text(case_toml(7.0, 0.5, 1.6))  # the fits start away from the truth
-    return root, d, env
+def tiny_case():
+    """A 4 × 4 (paper units) monolayer box at 5 Hz, Γ = 0.8 (the bed never leaves the plate): σ ≈ 0.1."""
+    return validate({"name": "c_tiny", "drive": {"gamma": 0.8, "frequency_hz": 5.0},
+                     "box": {"width_mm": 4 * U5, "height_mm": 4 * U5, "gap_mm": 1.2},
+                     "grains": {"diameter_mm": 1.0}, "fill": {"layers": 10.0},
+                     "continuum": {"mean_density": 0.3, "nx": 8, "nz": 12, "cycles": 1, "average_cycles": 1}},
+                    source="test")
 
 
-def test_model_c_is_unknown_without_its_file(model_c_run):
-    root, d, _ = model_c_run
-    assert_one_line_error(run_cli("solve", "C", d / "case.toml", "--out", root / "x"), "invalid choice: 'C'")
+def test_closures_limits_and_derivatives():
+    decl = declaration("C")
+    m = model_c({"restitution": 0.8})
+    p = m.eos_params
+    # dilute limit: P = ρT, c² = 2T (2D monatomic, γ = 2), g0 → 1
+    P, c2 = decl.eos(1e-9, 2.0, p)
+    assert abs(P / (1e-9 * 2.0) - 1) < 1e-8 and abs(c2 / 4.0 - 1) < 1e-8
+    assert abs(decl.g0(0.5) - (1 - 7 * 0.5 / 16) / 0.25) < 1e-15
+    # ∂P/∂ρ|_T by central differences; c² = ∂P/∂ρ|_T + T Z² (c_v = 1)
+    r, T, h = 0.9, 1.3, 1e-6
+    slope = (decl.eos(r + h, T, p)[0] - decl.eos(r - h, T, p)[0]) / (2 * h)
+    assert abs(decl.pressure_slope(r, T, p) / slope - 1) < 1e-8
+    z = decl.eos(r, T, p)[0] / (r * T)
+    assert abs(decl.eos(r, T, p)[1] - (slope + T * z * z)) < 1e-6 * slope
+    # elastic grains and walls dissipate nothing; transport ∝ √T
+    e1 = model_c({"restitution": 1.0, "wall_restitution": 1.0}).eos_params
+    assert decl.cooling(0.5, 2.0, e1) == 0.0 and decl.wall_loss(0.5, 2.0, e1) == 0.0
+    mu1, lam1, k1 = decl.transport(0.5, 1.0, p)
+    mu4, lam4, k4 = decl.transport(0.5, 4.0, p)
+    assert abs(mu4 / mu1 - 2) < 1e-12 and abs(k4 / k1 - 2) < 1e-12 and abs(lam4 / lam1 - 2) < 1e-12
 
 
-def test_model_c_case_section_is_validated_from_its_declaration(model_c_run, tmp_path):
-    root, _, env = model_c_run
-    (tmp_path / "bad.toml").write_text(case_toml(10.0, -0.5, 1.0))
-    assert_one_line_error(run_cli("solve", "C", tmp_path / "bad.toml", "--out", tmp_path, env=env),
-                          "model_c.a", "[0, 100]")
+def test_parameters_come_from_the_grains(tiny_case):
+    case = {**tiny_case, "grains": {**tiny_case["grains"], "restitution": 0.7, "wall_restitution": 0.6}}
+    m = get_model("C", case)
+    mm = case["derived"]["unit_length_m"] * 1e3
+    assert m.values["restitution"] == 0.7 and m.values["wall_restitution"] == 0.6
+    assert abs(m.values["diameter"] - case["grains"]["diameter_mm"] / mm) < 1e-12
+    assert m.has_energy and m.nvar == 4 and not m.decl.PARAMETERS["restitution"].fitted
 
 
-@pytest.fixture(scope="module")
-def model_c_fit(model_c_run):
-    """`granconv fit C --method both` on the twin, from the prior case."""
-    root, d, env = model_c_run
-    p = run_cli("fit", "C", d / "fields.h5", "--case", root / "prior.toml", "--out", d / "fit_C.json",
-                "--method", "both", "--max-solves", "12", "--boot", "20", env=env)
-    assert p.returncode == 0, p.stderr
-    return json.loads((d / "fit_C.json").read_text())
+def test_mms_full_system_second_order():
+    res = [run_mms_c(n, t_end=0.1) for n in (8, 16, 32)]
+    for norm in ("L1", "L1_T"):
+        orders = observed_orders([r[norm] for r in res])
+        assert all(o >= 1.9 for o in orders), (norm, orders, res)
 
 
-def test_model_c_fitted_by_both_methods(model_c_run, model_c_fit):
-    root, d, env = model_c_run
-    fit = model_c_fit
-    eq, fw = fit["methods"]["equation"]["params"], fit["methods"]["forward"]["params"]
-    assert abs(eq["T0"]["value"] / 10.0 - 1) < 0.05 and abs(eq["R"]["value"] - 1) < 0.05, eq
-    assert fit["methods"]["forward"]["converged"], fit["methods"]["forward"]["message"]
-    assert abs(fw["T0"]["value"] / 10.0 - 1) < 0.01 and abs(fw["R"]["value"] - 1) < 0.01, fw
-    # the profiled (non-linear) parameter a, from the equation fit
-    p = run_cli("fit", "C", d / "fields.h5", "--case", root / "prior.toml", "--out", root / "fit_a.json",
-                "--method", "equation", "--free", "T0,R,a", "--boot", "20", env=env)
-    assert p.returncode == 0, p.stderr
-    eq_a = json.loads((root / "fit_a.json").read_text())["methods"]["equation"]["params"]
-    assert abs(eq_a["a"]["value"] / 0.5 - 1) < 0.2, eq_a
+@pytest.mark.slow
+def test_mms_full_system_second_order_fine():
+    res = [run_mms_c(n, t_end=0.25) for n in (16, 32, 64)]
+    for norm in ("L1", "L2", "L1_T"):
+        orders = observed_orders([r[norm] for r in res])
+        assert all(o >= 1.9 for o in orders), (norm, orders)
 
 
-def test_model_c_compared_and_reported(model_c_run, model_c_fit):
-    root, d, env = model_c_run
-    p = run_cli("compare", d, "--models", "C", env=env)
-    assert p.returncode == 0, p.stderr
-    cmp = json.loads((d / "compare.json").read_text())
-    assert cmp["models"] == ["C"] and "C" in cmp["fits"]
-    assert cmp["matches"]["C"]["verdict"] == "agrees"  # the twin is the solution itself
-    p = run_cli("report", d, "--out", root / "report", env=env)
-    assert p.returncode == 0, p.stderr
-    html = (root / "report" / "index.html").read_text()
-    assert '<th colspan="3">model C</th>' in html and "modelc" in html and "T0 = " in html
+def test_energy_budget_closes_to_round_off():
+    r = energy_budget(n=12, periods=1)
+    assert max(r["residual_rel"]) < 1e-12, r
+    assert r["work"][0] > 0 and r["dissipated"][0] > 0 and r["wall_loss"][0] > 0, r
+    assert r["mass_drift"] < 1e-13
+
+
+def test_haff_law():
+    r = haff_law()
+    assert r["t0_rel_err"] < 1e-5 and abs(r["exponent"] + 2) < 1e-5, r
+    assert r["uniform"] == 0.0 and r["mean_speed"] == 0.0  # the homogeneous gas stays homogeneous, at rest
+
+
+def test_elastic_limit_relaxes_to_isothermal_hydrostatic():
+    r = elastic_relaxation(n=12, periods=6)
+    assert r["dissipated"] == 0.0 and r["budget_residual_rel"] < 1e-11, r
+    assert r["v_max"] < 1e-2 and r["T_spread"] < 1e-2 and r["rho_vs_hydrostatic"] < 1e-2, r
+    assert r["energy_plus_potential_drift"] < 1e-2, r
+
+
+@pytest.mark.slow
+def test_elastic_limit_converges_in_the_grid():
+    coarse, fine = elastic_relaxation(n=8, periods=10), elastic_relaxation(n=16, periods=10)
+    assert fine["rho_vs_hydrostatic"] < 0.5 * coarse["rho_vs_hydrostatic"], (coarse, fine)
+    assert fine["energy_plus_potential_drift"] < 0.5 * coarse["energy_plus_potential_drift"], (coarse, fine)
+
+
+def test_imex_is_refused_and_numpy_backend_too(tiny_case):
+    from continuum.api import build
+    from granconv.errors import InputError
+    with pytest.raises(InputError, match="imex"):
+        build(tiny_case, "C", nx=8, nz=8, integrator="imex")
+    with pytest.raises(InputError, match="numpy"):
+        build(tiny_case, "C", nx=8, nz=8, backend="numpy")
+
+
+def test_solve_case_gives_temperature_fields(tiny_case):
+    from continuum.api import solve_case
+    # elastic grains: a dissipative bed at Γ < 1 cools and compresses towards close packing, where the run
+    # stops (docs/model_c.md, "What is not done"); the plumbing is tested on a bed that keeps its temperature
+    sol = solve_case(tiny_case, "C", overrides={"grains.restitution": 1.0, "grains.wall_restitution": 1.0},
+                     nx=8, nz=12, cycles=1, average_cycles=1)
+    T = sol.cycle_mean["T_g"]
+    assert T.shape == (12, 8) and np.nanmin(T) > 0 and math.isfinite(float(np.nanmax(T)))
+    assert sol.phase["T_g"].shape[1:] == (12, 8) and "E" in sol.snapshots
+    b = sol.stats["energy_budget"]
+    assert len(b["energy"]) == 2 and b["work"][1] != 0.0
+    assert sol.stats["mass_drift_max"] < 1e-12
