@@ -5,7 +5,7 @@ A sweep file is TOML and is read as data only (nothing in it is ever evaluated):
     name = "aspect_ratio"                       # label of the sweep (safe name)
     base = "../../dem_cases/examples/default.toml"   # case file, relative to this file
                                                 # ... or an inline [base] table holding a case
-    stages = ["dem", "cg", "solve_A", ...]      # optional subset, default: all
+    stages = ["dem", "cg", "solve_A", ...]      # optional subset, default: all but solve_C
     report = true                               # end with `granconv report` (default true)
     seeds = [1, 2]                              # DEM + CG once per seed, fields combined (seed-to-seed errors)
     solve_at = "fit"                            # solve the models at the fitted parameters on the grid
@@ -41,7 +41,8 @@ from granconv.case_toml import case_toml
 from granconv.errors import InputError
 
 # stage → (stages it needs, if selected); order is the order of the chain
-STAGE_ORDER = ("dem", "cg", "fit_A", "fit_B", "solve_A", "solve_B", "stability_A", "compare")
+STAGE_ORDER = ("dem", "cg", "fit_A", "fit_B", "solve_A", "solve_B", "solve_C", "stability_A", "compare")
+DEFAULT_STAGES = tuple(s for s in STAGE_ORDER if s != "solve_C")  # model C only when a sweep asks for it
 TOP_KEYS = {"name", "description", "base", "stages", "report", "solve_at", "seeds", "set", "axes", "zip", "engine",
             "options"}
 MAX_SEEDS = 16
@@ -226,7 +227,7 @@ def _engine(path, data: dict) -> tuple[int, int, dict]:
 
 
 def _stages(path, data: dict) -> tuple:
-    st = data.get("stages", list(STAGE_ORDER))
+    st = data.get("stages", list(DEFAULT_STAGES))
     if not isinstance(st, list) or not st or not all(isinstance(s, str) for s in st):
         raise _err(path, f"stages = {st!r} is invalid; allowed: a non-empty list of {', '.join(STAGE_ORDER)}")
     for s in st:

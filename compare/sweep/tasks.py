@@ -54,6 +54,7 @@ STAGES = {
     "cg": (["cg", "particles.h5", "--out", "fields.h5"], ["particles.h5"], ["fields.h5"]),
     "solve_A": (["solve", "A", "case.toml", "--out", "{dir}"], ["case.toml"], ["solution_A.h5"]),
     "solve_B": (["solve", "B", "case.toml", "--out", "{dir}"], ["case.toml"], ["solution_B.h5"]),
+    "solve_C": (["solve", "C", "case.toml", "--out", "{dir}"], ["case.toml"], ["solution_C.h5"]),
     "stability_A": (["stability", "A", "case.toml", "--out", "{dir}"], ["case.toml"], ["stability_A.h5"]),
     "fit_A": (["fit", "A", "fields.h5", "--case", "case.toml", "--out", "fit_A.json"],
               ["case.toml", "fields.h5"], ["fit_A.json"]),
@@ -65,7 +66,8 @@ STAGES = {
 # upstream stages whose outputs a stage reads (only those selected in the sweep count)
 # (the solves read the fits: models are solved at the fitted parameters unless the sweep says solve_at = "case")
 DEPENDS = {"dem": (), "cg": ("dem",), "fit_A": ("cg",), "fit_B": ("cg",), "solve_A": ("fit_A",),
-           "solve_B": ("fit_B",), "stability_A": (), "compare": ("cg", "solve_A", "solve_B", "fit_A", "fit_B")}
+           "solve_B": ("fit_B",), "solve_C": (), "stability_A": (),  # model C: nothing fitted, solved at the grains
+           "compare": ("cg", "solve_A", "solve_B", "solve_C", "fit_A", "fit_B")}
 
 
 def cli_command() -> list[str]:

@@ -18,6 +18,7 @@ A model file is pure data plus small numba functions (importable without the sol
     def check_initial(rho, values)  # the initial state
     def rest_acceleration(rho, values, gamma)   # default body_force(0, gamma)[1]
     def grid_criterion(model, grid, periodic_x, key_prefix)  # default: one cell per Stokes layer
+    def resolution(model, width, height)  # the grid of `--grid auto` (default: one cell per Stokes layer)
     relaxation (model B): relax(rho, vz, t, h, params) (numba, in place), relax_parameters(values, gamma),
                           relaxation_velocity(rho, params) = V0(ρ) of the target V0(ρ)(−1 + Γ sin t)
     energy equation (model C): ENERGY = True; eos(rho, T, params) -> (P, c²) instead, and

@@ -186,6 +186,12 @@ class DeclaredModel(ModelBase):
     def relax(self, rho, vx, vz, t: float, h: float) -> None:
         self.decl.relax(rho, vz, float(t), float(h), self.relax_params)
 
+    def resolution_cells(self, width: float, height: float) -> tuple[int, int]:
+        own = getattr(self.decl, "resolution", None)
+        if own is None:
+            return super().resolution_cells(width, height)
+        return own(self, width, height)
+
     def validate_grid(self, grid, periodic_x: bool = False, key_prefix: str = "continuum") -> None:
         own = getattr(self.decl, "grid_criterion", None)
         if own is None:

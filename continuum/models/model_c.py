@@ -133,6 +133,13 @@ def rho_max(values: dict) -> float:
     return 1.0 / values["area_fraction_per_density"]
 
 
+def resolution(model, width: float, height: float) -> tuple[int, int]:
+    """`--grid auto`: the case's own continuum grid (nothing is fitted, so no fitted viscosity sets a
+    Stokes layer; the case's grid is the coarse-graining's, and the fields are compared cell by cell)."""
+    c = model.case["continuum"]
+    return int(c["nx"]), int(c["nz"])
+
+
 def initial_temperature(values: dict) -> float:
     return values["T_initial"]
 

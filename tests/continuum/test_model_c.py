@@ -117,3 +117,22 @@ def test_solve_case_gives_temperature_fields(tiny_case):
     b = sol.stats["energy_budget"]
     assert len(b["energy"]) == 2 and b["work"][1] != 0.0
     assert sol.stats["mass_drift_max"] < 1e-12
+
+
+def test_solve_stage_writes_solution_c(tiny_case, tmp_path):
+    import h5py
+    from granconv.case import with_overrides
+    from continuum.stage import run_solve
+    case = with_overrides(tiny_case, {"grains.restitution": 1.0, "grains.wall_restitution": 1.0})
+    out = run_solve(case, "C", tmp_path, cycles=1, average_cycles=1, grid="auto", progress=False)
+    assert out.name == "solution_C.h5"
+    with h5py.File(out) as f:
+        assert f.attrs["model"] == "C" and f["cycle_mean/T_g"].shape == (12, 8)  # auto grid: the case's own
+        assert f["phase/T_g"].shape[1:] == (12, 8) and np.all(np.asarray(f["cycle_mean/T_g"]) > 0)
+
+
+def test_sweep_knows_solve_c_without_a_fit():
+    from compare.sweep.file import DEFAULT_STAGES, STAGE_ORDER
+    from compare.sweep.tasks import DEPENDS, STAGES
+    assert STAGES["solve_C"][0][:2] == ["solve", "C"] and DEPENDS["solve_C"] == ()
+    assert "solve_C" in STAGE_ORDER and "solve_C" not in DEFAULT_STAGES
