@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from granconv.progress import add_flag as add_progress_flag
+
 from coarse_grain.kernel_spec import KERNELS
 
 
@@ -35,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="drive frequency for phase and cycle from the time when the file has no "
                         "observables/phase, cycle (default: the case's)")
     p.add_argument("--force", action="store_true", help="recompute even if the output is up to date")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_flag(p)
 
 
 def stage_from_args(args):

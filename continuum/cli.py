@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from granconv.progress import add_flag as add_progress_flag
+
 
 def _positive_int(name, key=None):
     """A positive integer flag, at most what the case key (continuum.KEY) allows."""
@@ -40,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="case: continuum.nx, nz; auto: the coarsest grid the model's resolution criterion "
                         "(one cell per Stokes layer sqrt(2 nu)) accepts at its parameters (--nx/--nz still win)")
     p.add_argument("--force", action="store_true", help="recompute even if the output is up to date")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flag(p)
 
 
 def stage_from_args(args):
@@ -53,5 +55,5 @@ def stage_from_args(args):
 
 
 def main(args) -> int:
-    stage_from_args(args).run(force=args.force, progress=False if args.quiet else None)
+    stage_from_args(args).run(force=args.force, progress=False if args.no_progress else None)
     return 0

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 
+from granconv.progress import add_flag as add_progress_flag
+
 
 def add_arguments(p) -> None:
     from granconv.schema import flag
@@ -15,7 +17,7 @@ def add_arguments(p) -> None:
     p.add_argument("--np", type=flag("--np", int, 1, 256), default=1, help="MPI ranks for LIGGGHTS (mpirun -np N); default 1")
     p.add_argument("--keep-dumps", action="store_true", help="keep the LIGGGHTS text dumps after ingest")
     p.add_argument("--force", action="store_true", help="rerun even if particles.h5 is up to date")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_progress_flag(p)
     p.add_argument("--author", help="author recorded in particles.h5 (/h5md/author/name); default "
                                     "$GRANCONV_AUTHOR, else the login name")
 
@@ -29,5 +31,5 @@ def stage_from_args(args):
 def main(args) -> int:
     if args.author:  # read by the H5MD writer (dem_cases.ingest.h5md_author); not part of the input hash
         os.environ["GRANCONV_AUTHOR"] = args.author
-    stage_from_args(args).run(force=args.force, progress=False if args.quiet else None)
+    stage_from_args(args).run(force=args.force, progress=False if args.no_progress else None)
     return 0

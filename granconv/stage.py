@@ -137,13 +137,14 @@ class Stage:
         return self._resources.enter_context(context_manager)
 
     def progress_bar(self, **kw):
-        """A tqdm bar on stderr, shown according to run(progress=...)."""
-        from tqdm import tqdm
+        """Progress on stderr as run(progress=...) asks: a tqdm bar on a terminal, plain periodic
+        lines in a log, nothing with progress=False (granconv.progress)."""
+        from granconv.progress import progress_bar
 
         cols = shutil.get_terminal_size((80, 24)).columns or 80  # a pty without a size reports 0
         kw.setdefault("ncols", min(cols, 100))
         kw.setdefault("leave", False)
-        return tqdm(file=sys.stderr, disable=None if self.progress is None else not self.progress, **kw)
+        return progress_bar(enabled=self.progress, file=sys.stderr, **kw)
 
     # ---- the lifecycle -----------------------------------------------------------------
     @contextlib.contextmanager

@@ -15,25 +15,32 @@ DIR/index.html stands alone; the same PNGs are written beside it.
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from compare.report.build import build_report
 from compare.report.inputs import case_dirs
 
 ROOT = Path(__file__).resolve().parents[2]
+# the repository's docs/ in a checkout; in an installed wheel the copy packaged beside this module
+DOCS = ROOT / "docs" if (ROOT / "docs" / "bench").is_dir() else Path(__file__).resolve().parent / "docs"
 
 
 def add_arguments(p) -> None:
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="case directories or sweep directories")
     p.add_argument("--out", default=None, help="output directory (default: RUN_DIR/report for one RUN_DIR, "
                                                "else report/ beside the first)")
-    p.add_argument("--docs", default=str(ROOT / "docs"), help="where docs/figures and docs/bench are looked for")
+    p.add_argument("--docs", default=str(DOCS), help="where docs/figures and docs/bench are looked for")
 
 
 def run(args) -> int:
     dirs = case_dirs(args.run_dirs)
     out = Path(args.out) if args.out else (Path(args.run_dirs[0]) / "report" if len(args.run_dirs) == 1
                                            else Path(args.run_dirs[0]).parent / "report")
-    index = build_report(dirs, out, Path(args.docs))
+    docs = Path(args.docs)
+    if not (docs / "bench").is_dir() and not (docs / "figures").is_dir():
+        print(f"granconv report: no {docs}/bench or {docs}/figures: the speed, accuracy and stability section "
+              "is left out (pass --docs DIR)", file=sys.stderr)
+    index = build_report(dirs, out, docs)
     print(f"granconv report: {index.resolve()}")
     return 0

@@ -192,5 +192,7 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
 
 
 def _progress_bar(scheme, stepper, cycles):
-    from tqdm import tqdm
-    return tqdm(total=int(math.ceil(cycles)), unit="period", desc=f"{scheme.model.name}/{stepper.name}", leave=False)
+    """A bar on a terminal, plain periodic lines in a log (granconv.progress)."""
+    from granconv.progress import progress_bar
+    return progress_bar(total=int(math.ceil(cycles)), unit="period", desc=f"{scheme.model.name}/{stepper.name}",
+                        leave=False)
