@@ -101,7 +101,7 @@ class Stage:
 
     def __init__(self, *, log: Callable[[str], None] | None = None):
         self._emit = log or (lambda m: print(m, file=sys.stderr, flush=True))
-        self.progress: bool | None = None  # None: bars on a terminal only; False: never; True: always
+        self.progress: bool | None = None  # None/True: a bar on a terminal, plain lines in a log; False: nothing
         self._inputs: Inputs | None = None
         self._hash: str | None = None
         self._resources: contextlib.ExitStack | None = None
