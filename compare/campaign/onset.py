@@ -44,21 +44,30 @@ def fit_onset(per_seed: dict[float, list[float]], n_boot: int = 500, seed: int =
         floor = max(1e-3 * float(np.max(np.abs(s))), 1e-12)
         return s, np.maximum(e, floor)
 
-    def both(samples):
+    lo, hi = float(gammas[0]), float(gammas[-1])
+    full_scan = [(g, b) for g in np.linspace(lo - 1.0, hi, 12)[:-1] for b in (0.5, 1.0, 2.0)]
+
+    def both(samples, starts=full_scan):
         s, e = means(samples)
-        lo, hi = float(gammas[0]), float(gammas[-1])
-        pt, chi_t = _fit(threshold_law, gammas, s, e, [s[0], max(s[-1] - s[0], 1e-9), 0.5 * (lo + hi), 1.0],
-                         ([-np.inf, 0, lo - 1.0, 0.1], [np.inf, np.inf, hi, 4.0]))
+        pt, chi_t = None, math.inf
+        for gc0, beta0 in starts:   # the threshold law has local minima: start from many (Γc, β)
+            p, chi = _fit(threshold_law, gammas, s, e, [s[0], max(s[-1] - s[0], 1e-9), gc0, beta0],
+                          ([-np.inf, 0, lo - 1.0, 0.1], [np.inf, np.inf, hi, 4.0]))
+            if chi < chi_t:
+                pt, chi_t = p, chi
         ps, chi_s = _fit(smooth_law, gammas, s, e, [s[0], max(s[-1] - s[0], 1e-9), 1.0],
                          ([-np.inf, 0, 0.1], [np.inf, np.inf, 8.0]))
         return pt, chi_t, ps, chi_s
 
     pt, chi_t, ps, chi_s = both(per_seed)
+    # resamples start from the optimum and from both ends of the range (a full scan each would cost 33x)
+    boot_starts = [(float(pt[2]), float(pt[3])) if pt is not None else (0.5 * (lo + hi), 1.0),
+                   (lo - 0.5, 1.0), (0.5 * (lo + hi), 1.0)]
     rng = np.random.default_rng(seed)
     boot = []
     for _ in range(n_boot):
         sample = {g: list(rng.choice(per_seed[g], size=len(per_seed[g]), replace=True)) for g in gammas}
-        b, *_ = both(sample)
+        b, *_ = both(sample, boot_starts)
         if b is not None:
             boot.append(b)
     boot = np.array(boot) if boot else np.zeros((0, 4))
