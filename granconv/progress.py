@@ -41,7 +41,7 @@ class PlainProgress:
         self.total, self.desc, self.unit, self.file, self.silent = total, desc, unit, file, silent
         self.n, self.postfix, self.every_s = 0, "", every_s
         self.t0 = self.last = time.monotonic()
-        self.closed = False
+        self.closed, self.lines = False, 0
 
     def update(self, n=1) -> None:
         self.n += n
@@ -69,9 +69,11 @@ class PlainProgress:
             print(s, file=file or self.file, end=end, flush=True)
 
     def close(self) -> None:
+        """A last line when the work is complete or lines were already due; a stage that stops early
+        on bad input keeps its one error line."""
         if not self.closed:
             self.closed = True
-            if self.n:
+            if self.n and (self.lines or (self.total and self.n >= self.total)):
                 self._line()
 
     def __enter__(self):
@@ -83,6 +85,7 @@ class PlainProgress:
     def _line(self) -> None:
         if self.silent:
             return
+        self.lines += 1
         of = f"/{self.total}" if self.total else ""
         pct = f" ({100.0 * self.n / self.total:.0f} %)" if self.total else ""
         extra = f", {self.postfix}" if self.postfix else ""

@@ -29,6 +29,14 @@ def test_log_gets_plain_periodic_lines_not_carriage_returns():
     assert "\r" not in text and "cg frames: 10/10 frame (100 %)" in text and "cfl=0.4" in text
 
 
+def test_an_early_stop_adds_no_line():
+    log = io.StringIO()
+    bar = progress_bar(total=64, desc="cg frames", unit="frame", file=log)
+    bar.update(2)
+    bar.close()  # bad input at frame 2: the stage's one error line stays the only line
+    assert log.getvalue() == ""
+
+
 def test_bar_on_a_terminal_and_nothing_when_off():
     from tqdm import tqdm
 
