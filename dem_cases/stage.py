@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from granconv import code_version
-from granconv.artifacts import canonical_json, write_json_atomic, write_text_atomic
+from granconv.artifacts import append_text, canonical_json, write_json_atomic
 from granconv.case import case_config, load_case, units_of, validate
 from granconv.case_toml import case_toml
 from granconv.errors import InputError
@@ -77,13 +77,21 @@ class DemStage(Stage):
 
     name = "dem"
     version = DEM_STAGE_VERSION
+    scratch = "dem"  # LIGGGHTS works in a directory of its own input hash (granconv.stage.Stage.work_dir)
 
     def __init__(self, case, out, *, np: int = 1, keep_dumps: bool = False, log=None):
         super().__init__(log=log)
         if isinstance(np, bool) or not isinstance(np, int) or not 1 <= np <= 256:
             raise InputError(f"--np = {np} is invalid; allowed: an integer in [1, 256]")
         self.case_source, self.out, self.np, self.keep_dumps = case, Path(out), np, keep_dumps
-        self.dem = self.out / "dem"
+
+    @property
+    def dem(self) -> Path:
+        """Where LIGGGHTS runs: CASE_DIR/dem, or a hidden one while dem/ holds other inputs' run."""
+        return self.work_dir()
+
+    def scratch_hash(self, d: Path) -> str | None:
+        return read_run_state(d).get("input_hash")
 
     def outputs(self) -> list[Path]:
         return [self.out / "particles.h5", self.out / "case.toml"]
@@ -265,7 +273,7 @@ class DemStage(Stage):
                    f"{self.t_liggghts - self.t_start:.1f} s, ingest {self.t_ingest - self.t_liggghts:.1f} s, "
                    f"dt/t_Rayleigh = {p.timestep_fraction:.4f} (LIGGGHTS check: {stats.get('rayleigh_fraction')}), "
                    f"input hash {self.input_hash()}\n")
-        write_text_atomic(self.out / "logs" / "dem.log", summary)
+        append_text(self.out / "logs" / "dem.log", f"{time.strftime('%Y-%m-%d %H:%M:%S')} {summary}")
         self.log(f"wrote {self.outputs()[0]} ({summary.strip()})")
 
 

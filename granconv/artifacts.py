@@ -102,6 +102,38 @@ def read_record(path: str | os.PathLike) -> dict | None:
     return rec if isinstance(rec.get("input_hash"), str) else None
 
 
+def artifact_kind(path: str | os.PathLike) -> dict | None:
+    """`stage` and `model` an HDF5 or JSON artifact records (either may be None), or None when the
+    file carries no provenance record (absent, unreadable, a plain file)."""
+    p = Path(path)
+    if read_record(p) is None:
+        return None
+    try:
+        if p.suffix == ".json":
+            obj = json.loads(p.read_text())
+        else:
+            with h5py.File(p, "r") as f:
+                obj = {k: _text(f.attrs[k]) for k in ("stage", "model") if k in f.attrs}
+    except (OSError, ValueError):
+        return None
+    return {k: (str(obj[k]) if obj.get(k) is not None else None) for k in ("stage", "model")}
+
+
+def check_kind(path: str | os.PathLike, what: str, stages: tuple[str, ...], model: str | None = None) -> None:
+    """InputError (one line) when the artifact at `path` was made by another stage than `stages`,
+    or for another model than `model`; a file without a provenance record is left to its reader."""
+    kind = artifact_kind(path)
+    if kind is None:
+        return
+    allowed = " or ".join(stages)
+    if kind["stage"] is not None and kind["stage"] not in stages:
+        raise InputError(f"{what} {path}: made by the {kind['stage']} stage, not by {allowed}; allowed: "
+                         f"the output of {allowed}{f' for model {model}' if model else ''}")
+    if model is not None and kind["model"] is not None and kind["model"] != model:
+        raise InputError(f"{what} {path}: made for model {kind['model']}, not model {model}; allowed: "
+                         f"the output of {allowed} for model {model}")
+
+
 def stored_hash(path: str | os.PathLike) -> str | None:
     """The `input_hash` of an HDF5 or JSON artifact, or None if absent/unreadable."""
     rec = read_record(path)
@@ -260,6 +292,16 @@ def json_text(obj) -> str:
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json_text(obj))
+
+
+def append_text(path: str | os.PathLike, text: str) -> None:
+    """Append to a log (never erase earlier attempts' records), fsynced."""
+    p = Path(path)
+    _check_writable_dir(p.parent)
+    with open(p, "a") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

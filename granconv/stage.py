@@ -34,8 +34,8 @@ from typing import Any, Callable, ClassVar, Iterator
 
 import h5py
 
-from granconv.artifacts import (AtomicBatch, atomic_paths, file_hash, json_text, provenance, set_aside,
-                                stored_hash, write_h5_record)
+from granconv.artifacts import (AtomicBatch, artifact_kind, atomic_paths, check_kind, file_hash, json_text,
+                                provenance, set_aside, stored_hash, write_h5_record)
 from granconv.errors import InputError
 
 
@@ -45,6 +45,30 @@ class Inputs:
     case: dict | None = None                               # validated case (its config is recorded)
     upstream: dict[str, Path] = field(default_factory=dict)  # role → artifact (or plain file) the stage reads
     settings: dict = field(default_factory=dict)           # options, algorithm choices (JSON-able)
+    expect: dict[str, tuple] = field(default_factory=dict)  # role → (stages, model) it must come from
+                                                            # (default: by the role's name, `role_kind`)
+
+
+# the stages an upstream role's artifact must come from; "solution_A" / "fit_A": also model A;
+# a suffix after a dot numbers several of one role ("fields.2", "compare.case-1")
+ROLE_STAGES = {"particles": ("dem",), "fields": ("cg", "seeds"), "solution": ("solve",), "fit": ("fit",),
+               "compare": ("compare",), "stability": ("stability",)}
+
+
+def role_kind(role: str) -> tuple[tuple[str, ...], str | None] | None:
+    """(stages, model) an upstream role names by convention, or None when it names none."""
+    base = role.split(".")[0]
+    name, _, model = base.partition("_")
+    stages = ROLE_STAGES.get(name)
+    return None if stages is None else (stages, model or None)
+
+
+def _blocked_parent(p: Path) -> Path | None:
+    """The nearest existing ancestor of `p` when it is not a directory (then nothing can be written)."""
+    for a in p.parents:
+        if a.exists():
+            return None if a.is_dir() else a
+    return None
 
 
 @dataclass
@@ -98,6 +122,8 @@ class Stage:
 
     name: ClassVar[str] = ""
     version: ClassVar[str | int] = 1  # bump when the output for the same inputs changes
+    same_kind: ClassVar[tuple[str, ...]] = ()  # further stage names whose outputs this stage may set aside
+    scratch: ClassVar[str | None] = None  # a working directory beside the record (dem: "dem"), see work_dir
 
     def __init__(self, *, log: Callable[[str], None] | None = None):
         self._emit = log or (lambda m: print(m, file=sys.stderr, flush=True))
@@ -125,6 +151,10 @@ class Stage:
 
     def _conclude(self, result) -> None:
         """After the outputs are committed: summary, clean-up."""
+
+    def scratch_hash(self, d: Path) -> str | None:
+        """The input hash whose work the scratch directory `d` holds (None: unknown)."""
+        return None
 
     # ---- helpers for stages ----------------------------------------------------------
     def log(self, msg: str) -> None:
@@ -167,9 +197,14 @@ class Stage:
         return self._inputs
 
     def upstream_hashes(self) -> dict[str, str]:
-        """role → the upstream artifact's recorded input hash ("sha256:<content>" for a plain file)."""
+        """role → the upstream artifact's recorded input hash ("sha256:<content>" for a plain file);
+        an artifact made by another stage or for another model than its role names is refused."""
         hashes = {}
-        for role, path in self.inputs().upstream.items():
+        inputs = self.inputs()
+        for role, path in inputs.upstream.items():
+            kind = inputs.expect.get(role) or role_kind(role)
+            if kind is not None:
+                check_kind(path, role.replace("_", " "), *kind)
             h = stored_hash(path)
             if h is None:
                 if not Path(path).is_file():
@@ -201,6 +236,49 @@ class Stage:
                           stage_version=self.version, upstream=self.upstream_hashes(),
                           settings=self.inputs().settings)
 
+    def work_dir(self) -> Path:
+        """The scratch directory of this input hash: OUT/<scratch> when it is empty or already holds
+        this hash's work, else a hidden OUT/.<scratch>.<hash12>.work that replaces it only after the
+        outputs are committed (a failed run leaves the old one untouched)."""
+        final = Path(self.outputs()[0]).parent / self.scratch
+        h = self.input_hash()
+        if not final.exists() or (final.is_dir() and not any(final.iterdir())) or self.scratch_hash(final) == h:
+            return final
+        return final.parent / f".{self.scratch}.{h[:12]}.work"
+
+    def _adopt_work_dir(self) -> None:
+        """Make this hash's hidden scratch directory the stage's scratch directory (after a commit)."""
+        if self.scratch is None or not self.outputs():
+            return
+        work, final = self.work_dir(), Path(self.outputs()[0]).parent / self.scratch
+        if work == final or not work.is_dir():
+            return
+        if final.exists():
+            shutil.rmtree(final) if final.is_dir() else final.unlink()
+            self.log(f"{final} (scratch of other inputs) replaced by this run's")
+        os.replace(work, final)
+
+    def check_outputs(self, outs: list[Path]) -> None:
+        """InputError unless every existing output is recognisably this stage's: a directory, a file
+        of another stage or, at the record's place, a file with no provenance is never set aside."""
+        for i, p in enumerate(outs):
+            blocked = _blocked_parent(p)
+            if blocked is not None:
+                raise InputError(f"{p}: {blocked} is a file, not a directory; allowed: an output path whose "
+                                 "parent is a directory (nothing was changed)")
+            if p.is_dir():
+                raise InputError(f"{p}: is a directory, not a {self.name} output; allowed: a file path "
+                                 "(nothing was changed)")
+            if not p.exists():
+                continue
+            kind = artifact_kind(p)
+            if kind is None and (i == 0 or p.suffix in (".h5", ".json")):
+                raise InputError(f"{p}: exists and is not a granconv {self.name} artifact (no provenance "
+                                 "record); allowed: a new path or an earlier output of this stage (nothing was changed)")
+            if kind is not None and kind["stage"] not in (None, self.name, *self.same_kind):
+                raise InputError(f"{p}: exists and was made by the {kind['stage']} stage, not {self.name}; "
+                                 "allowed: a new path or an earlier output of this stage (nothing was changed)")
+
     def up_to_date(self, input_hash: str | None = None) -> bool:
         outs = [Path(p) for p in self.outputs()]
         if not outs:
@@ -224,8 +302,10 @@ class Stage:
             h = self.input_hash()
             outs = [Path(p) for p in self.outputs()]
             if outs and not force and self.up_to_date(h):
+                self._adopt_work_dir()
                 self.log(f"{outs[0]} is up to date (input hash {h[:12]}); skipped")
                 return StageRun(self.name, h, outs, skipped=True)
+            self.check_outputs(outs)
             self._prepare()
             result = self._compute()
             if outs:
@@ -244,7 +324,9 @@ class Stage:
             if missing:
                 raise RuntimeError(f"stage {self.name} did not write its declared outputs {missing}")
             record = next(d for d in written if _same_path(d, outs[0]))
+            self.check_outputs([record] + [d for d in written if d != record])
             batch.commit(before_rename=lambda dests: self._set_aside_old(dests, record, batch), last=record)
+        self._adopt_work_dir()
 
     def _set_aside_old(self, dests: list[Path], record: Path, batch: AtomicBatch) -> None:
         """Existing outputs made from other inputs move aside (named by the old record's hash);
