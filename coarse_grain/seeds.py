@@ -8,25 +8,27 @@ or two degrees of freedom, so it alone would often be far too small; the pooled 
 Both are stored (`X_stderr_seeds`, `X_stderr_cycles`). Velocities are ratios of the combined
 means (⟨j⟩/⟨ρ⟩), ψ and the vorticity are recomputed from the combined fields. The output is in the
 layout of fields.h5 (granconv.fields) with attributes `seeds` and `n_seeds`, belongs to CASE.toml
-(the case of the first seed's run), is skipped when up to date and written atomically.
+(the case of the first seed's run); the lifecycle (`granconv.stage`) hashes, skips, sets aside
+and writes atomically.
 """
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from granconv.artifacts import atomic_h5, config_hash, open_artifact, set_aside, up_to_date
+from granconv.artifacts import open_artifact
 from granconv.case import case_config, load_case
 from granconv.errors import InputError
 from granconv.fields import (GROUPS, Grid, dim_names, stream_function, velocity, vorticity, write_array, write_grid,
                              write_var)
+from granconv.stage import Inputs, Stage, Writer
 
-VERSION = 1
-OWN_ATTRS = {"input_hash", "code_version", "stage", "case_json", "case_hash"}
+VERSION = 2
+OWN_ATTRS = {"input_hash", "code_version", "stage", "stage_version", "case_json", "case_hash",
+             "upstream_json", "settings_json"}
 RATIOS = {"vx": "jx", "vz": "jz"}
 
 
@@ -130,43 +132,65 @@ def _write_group(out: h5py.File, name: str, sources: list[h5py.File], weights: n
         out[name].attrs[k] = v
 
 
-def combine_seeds(paths, case_path, out, force: bool = False) -> Path:
-    """Combine the fields of several seeds of one case into `out` (see the module doc)."""
-    case = load_case(case_path)
-    out = Path(out)
-    if len(paths) < 1:
-        raise InputError("seeds: no fields.h5 given; allowed: one or more")
-    files = [open_artifact(p, "fields") for p in paths]
-    try:
-        seeds = _check_same_experiment(case, files, paths)
-        h = config_hash("seeds", VERSION, [str(f.attrs["input_hash"]) for f in files], case_config(case))
-        if out.exists() and up_to_date(out, h) and not force:
-            print(f"granconv seeds: {out} is up to date (skipped)", file=sys.stderr)
-            return out
-        g = files[0]["grid"].attrs
-        grid = Grid(float(g["width"]), float(g["height"]), int(g["nx"]), int(g["nz"]))
-        for f, p in zip(files, paths):
+class SeedsStage(Stage):
+    """Combine the fields of several seeds of one case (see the module doc)."""
+
+    name = "seeds"
+    version = VERSION
+    same_kind = ("cg",)  # combined fields were recorded as cg output before this stage had its own name
+
+    def __init__(self, paths, case, out, *, log=None):
+        super().__init__(log=log)
+        self.paths, self.case_path, self.out = [Path(p) for p in paths], case, Path(out)
+
+    def outputs(self) -> list[Path]:
+        return [self.out]
+
+    def declare(self) -> Inputs:
+        if not self.paths:
+            raise InputError("seeds: no fields.h5 given; allowed: one or more")
+        self.case = load_case(self.case_path)
+        upstream = {f"fields.{i + 1}": p for i, p in enumerate(self.paths)}
+        return Inputs(case=self.case, upstream=upstream, expect={r: (("cg",), None) for r in upstream})
+
+    def _prepare(self) -> None:
+        self.files = [self.hold(open_artifact(p, "fields")) for p in self.paths]
+        self.seeds = _check_same_experiment(self.case, self.files, self.paths)
+        g = self.files[0]["grid"].attrs
+        self.grid = Grid(float(g["width"]), float(g["height"]), int(g["nx"]), int(g["nz"]))
+        for f, p in zip(self.files, self.paths):
             if dict(f["grid"].attrs) != dict(g):
-                raise InputError(f"seeds: {p} is on another grid than {paths[0]}; allowed: the same cg grid")
-        weights = np.array([float(f.attrs.get("n_cycles_used", 1)) for f in files])
+                raise InputError(f"seeds: {p} is on another grid than {self.paths[0]}; allowed: the same cg grid")
+
+    def _compute(self) -> np.ndarray:
+        """The weights (cycles each seed averaged); the combination itself streams into the output."""
+        return np.array([float(f.attrs.get("n_cycles_used", 1)) for f in self.files])
+
+    def _write(self, weights: np.ndarray, out: Writer) -> None:
+        files = self.files
         attrs = {k: v for k, v in files[0].attrs.items() if k not in OWN_ATTRS}
-        attrs.update({"seeds": json.dumps(seeds), "n_seeds": len(seeds), "n_cycles_used": int(weights.sum()),
+        attrs.update({"seeds": json.dumps(self.seeds), "n_seeds": len(self.seeds), "n_cycles_used": int(weights.sum()),
                       "seed_input_hashes": json.dumps([str(f.attrs["input_hash"]) for f in files]),
                       "stderr": "max(seed-to-seed std/sqrt(S), pooled cycle-to-cycle) of the cycle-weighted mean"})
-        if out.exists():
-            set_aside(out)
-        with atomic_h5(out, input_hash=h, case=case_config(case), stage="cg", extra_attrs=attrs) as f:
-            write_grid(f, grid)
+        with out.h5(self.out, attrs=attrs) as f:
+            write_grid(f, self.grid)
             for name in GROUPS:
                 if name != "snapshots" and all(name in s for s in files):
-                    _write_group(f, name, files, weights, grid, float(attrs.get("density_floor", 0.0)))
-    finally:
-        for f in files:
-            f.close()
-    print(f"granconv seeds: wrote {out}: seeds {seeds}, {int(weights.sum())} cycles in all", file=sys.stderr)
-    return out
+                    _write_group(f, name, files, weights, self.grid, float(attrs.get("density_floor", 0.0)))
+
+    def _conclude(self, weights: np.ndarray) -> None:
+        self.log(f"wrote {self.out}: seeds {self.seeds}, {int(weights.sum())} cycles in all")
 
 
-def run(args) -> int:
-    combine_seeds(args.fields, args.case, args.out, force=args.force)
+def combine_seeds(paths, case_path, out, force: bool = False) -> Path:
+    """Combine the fields of several seeds of one case into `out`; returns `out`."""
+    return SeedsStage(paths, case_path, out).run(force=force, progress=False).outputs[0]
+
+
+def stage_from_args(args):
+    return SeedsStage(args.fields, args.case, args.out)
+
+
+def main(args) -> int:
+    stage_from_args(args).run(force=args.force, progress=False)
     return 0

@@ -11,7 +11,6 @@ campaign is DEM first, the models follow when their stages have run.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 from granconv.case import case_config, load_case, units_of
@@ -20,6 +19,7 @@ from granconv.errors import InputError
 from granconv.fields import read_fields
 
 from compare.comparison.rolls import find_rolls
+from compare.comparison.summary import finite_mean
 from compare.campaign.profiles import flow_profile
 
 SOURCES = ("dem", "A", "B", "C")  # C: when the sweep solves it
@@ -32,11 +32,6 @@ def group_key(case: dict) -> str:
     cfg.pop("name", None)
     cfg.pop("description", None)
     return config_hash(cfg)[:12]
-
-
-def _mean(xs):
-    xs = [x for x in xs if x is not None and math.isfinite(x)]
-    return sum(xs) / len(xs) if xs else None
 
 
 def roll_metrics(rr: dict) -> dict:
@@ -54,8 +49,8 @@ def roll_metrics(rr: dict) -> dict:
         "strongest_wall_distance_over_width": top["wall_distance_over_width"] if top else None,
         "strongest_strength": top["strength"] if top else 0.0,
         "strongest_strength_err": top.get("strength_err") if top else None,
-        "mean_height_over_bed": _mean([r["height_over_bed"] for r in rolls]),
-        "mean_wall_distance_over_width": _mean([r["wall_distance_over_width"] for r in rolls]),
+        "mean_height_over_bed": finite_mean([r["height_over_bed"] for r in rolls]),
+        "mean_wall_distance_over_width": finite_mean([r["wall_distance_over_width"] for r in rolls]),
         "walls_down": sum(w == "down" for w in walls),
         "walls_up": sum(w == "up" for w in walls),
         "middle": flow.get("middle", {}).get("direction"),

@@ -6,8 +6,6 @@ import math
 from pathlib import Path
 from string import Template
 
-from granconv.artifacts import atomic_path
-
 from compare.campaign.aggregate import present_sources
 
 TEMPLATE = Path(__file__).resolve().parent / "templates" / "campaign.html"
@@ -56,7 +54,8 @@ def group_rows(groups: list[dict], sources: list[str]) -> list[list[str]]:
     return rows
 
 
-def write_page(summary: dict, path: Path) -> None:
+def page_html(summary: dict) -> str:
+    """campaign.html's text: every value from the summary escaped, the markup from the template."""
     sources = present_sources(summary["groups"])
     figures = "".join(f'<img src="{html.escape(n)}" alt="{html.escape(n)}">' for n in summary["figures"])
     page = Template(TEMPLATE.read_text()).substitute(
@@ -66,8 +65,7 @@ def write_page(summary: dict, path: Path) -> None:
         figures=figures or "<p>no series with two or more values yet</p>",
         groups=table(["Γ", "bed AR", "seeds", "source", "rolls", "height/bed", "wall dist./width", "max|ψ|",
                       "walls down", "fitted", "flags"], group_rows(summary["groups"], sources)))
-    with atomic_path(path) as tmp:
-        tmp.write_text(page)
+    return page
 
 
 def _md_cell(a: dict | None) -> str:

@@ -581,25 +581,34 @@ def z_momentum_closure(sds) -> dict:
             "definition": "fraction of the variance of rho Dv_z/Dt + (div sigma)_z explained by rho (Gamma sin t - 1)"}
 
 
-def write_maps(path, sd, rels: dict, input_hash: str) -> None:
-    """Residual maps of every relation (rms residual and relative) in the shared field layout.
-
-    With the first data set's phase-averaged ρ and mass flux, so granconv.fields.read_fields opens it.
-    """
-    from granconv.artifacts import atomic_h5
+def write_maps(f, sd, rels: dict) -> None:
+    """Residual maps of every relation (rms residual and relative) into an open HDF5 file, in the
+    shared field layout, with the first data set's phase-averaged ρ and mass flux, so that
+    granconv.fields.read_fields opens it."""
     from granconv.fields import write_grid, write_var
     grid = sd.grid
-    with atomic_h5(path, input_hash=input_hash, stage="fit") as f:
-        write_grid(f, grid)
-        write_var(f, "cycle_mean", "rho", sd.rho.mean(axis=0))
-        write_var(f, "cycle_mean", "jx", np.nanmean(sd.rho * np.nan_to_num(sd.vx), axis=0))
-        write_var(f, "cycle_mean", "jz", np.nanmean(sd.rho * np.nan_to_num(sd.vz), axis=0))
-        for name, rel in rels.items():
-            m = residual_map(rel.rows, rel.sol["theta"], grid)
-            write_var(f, "cycle_mean", f"{name}_resid_rms", m["rms"],
-                      attrs={"long_name": f"{name} relation: rms residual over phase bins (target units)"})
-            write_var(f, "cycle_mean", f"{name}_resid_rel", m["rel"],
-                      attrs={"long_name": f"{name} relation: rms residual / rms target per cell"})
+    write_grid(f, grid)
+    write_var(f, "cycle_mean", "rho", sd.rho.mean(axis=0))
+    write_var(f, "cycle_mean", "jx", np.nanmean(sd.rho * np.nan_to_num(sd.vx), axis=0))
+    write_var(f, "cycle_mean", "jz", np.nanmean(sd.rho * np.nan_to_num(sd.vz), axis=0))
+    for name, rel in rels.items():
+        m = residual_map(rel.rows, rel.sol["theta"], grid)
+        write_var(f, "cycle_mean", f"{name}_resid_rms", m["rms"],
+                  attrs={"long_name": f"{name} relation: rms residual over phase bins (target units)"})
+        write_var(f, "cycle_mean", f"{name}_resid_rel", m["rel"],
+                  attrs={"long_name": f"{name} relation: rms residual / rms target per cell"})
+
+
+def _keep_maps(path, maps: list | None, sd, rels: dict) -> None:
+    import functools
+
+    writer = functools.partial(write_maps, sd=sd, rels=rels)
+    if maps is not None:
+        maps.append(writer)
+        return
+    from granconv.artifacts import atomic_h5
+    with atomic_h5(path, input_hash="", stage="fit") as f:
+        writer(f)
 
 
 def _check_sets(sds) -> None:
@@ -645,8 +654,12 @@ def _relation_report(rel: Relation, n_phase: int) -> dict:
 
 
 def fit_constitutive(fss, case: dict, model: str, free: tuple[str, ...], *, n_boot: int = N_BOOT,
-                     n_noise: int = N_NOISE, seed: int = 0, maps_path=None, maps_hash: str = "") -> MethodResult:
-    """Method 3 on one or more fields files (seeds of one case): values, errors, FVE, regions, maps."""
+                     n_noise: int = N_NOISE, seed: int = 0, maps_path=None, maps: list | None = None) -> MethodResult:
+    """Method 3 on one or more fields files (seeds of one case): values, errors, FVE, regions, maps.
+
+    The residual maps go to `maps_path`: written there at once (through the atomic writer) unless
+    `maps` is a list, which then receives the writer (a function of an open HDF5 file) for the
+    fit stage to commit with its other outputs."""
     t0, c0 = time.perf_counter(), time.process_time()
     if model not in CONSTITUTIVE_MODELS:
         raise InputError(f"constitutive fit: model = {model!r} is invalid; allowed: "
@@ -684,7 +697,7 @@ def fit_constitutive(fss, case: dict, model: str, free: tuple[str, ...], *, n_bo
                      "fields files (seeds) resampled with replacement",
     }
     if maps_path is not None:
-        write_maps(maps_path, sds[0], rels, maps_hash)
+        _keep_maps(maps_path, maps, sds[0], rels)
         extra["residual_maps"] = str(maps_path)
     fves = [rel.sol["fve"] for rel in rels.values()]
     return MethodResult(

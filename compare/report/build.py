@@ -9,13 +9,13 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import json
+import re
 from pathlib import Path
 
 import jinja2
 import numpy as np
 
 from granconv import code_version
-from granconv.artifacts import atomic_path
 from granconv.fields import stream_function
 
 from continuum.fitted import MIN_VARIANCE_EXPLAINED, read_fit, variance_explained
@@ -115,19 +115,19 @@ def report_models(cases: list[Case]) -> list[str]:
     return sorted({m for c in cases for m in c.models})
 
 
-def overview_rows(cases: list[Case], infos: dict) -> list[dict]:
+def overview_rows(cases: list[Case], keys: dict, infos: dict) -> list[dict]:
     rows = []
     names = report_models(cases)
-    for c in cases:
+    for i, c in enumerate(cases):
         r = c.cmp
         models = []
         for m in names:
             if m in r["matches"]:
                 models.append({"rolls": _nroll(r["rolls"][m]), "verdict": r["matches"][m]["verdict"],
-                               "info": infos[c.name][m]})
+                               "info": infos[i][m]})
             else:
                 models.append(None)
-        rows.append({"name": c.name, "gamma": fmt(r["gamma"]), "aspect": fmt(r["derived"]["aspect_ratio_bed"]),
+        rows.append({"name": c.name, "key": keys[i], "gamma": fmt(r["gamma"]), "aspect": fmt(r["derived"]["aspect_ratio_bed"]),
                      "dem_rolls": _nroll(r["rolls"]["dem"]), "models": models, "model_names": names,
                      "best": r["best_model"] or "neither"})
     return rows
@@ -166,7 +166,7 @@ def _roll_rows(c: Case, sources) -> list[list[str]]:
     return rows
 
 
-def case_section(c: Case, infos: dict, figs: dict) -> dict:
+def case_section(c: Case, key: str, infos: dict, figs: dict) -> dict:
     """Figure and tables of one case; the figure's PNG goes into `figs`."""
     floor = float(c.case["cg"]["density_floor"])
     sources = {"dem": c.fields, **c.sols}
@@ -180,12 +180,11 @@ def case_section(c: Case, infos: dict, figs: dict) -> dict:
     fig = plots.fig_case_fields(f"{c.name}: Γ = {c.case['drive']['gamma']:g}, bed aspect ratio "
                                 f"{c.cmp['derived']['aspect_ratio_bed']:.2f}", sources, rolls, floor,
                                 c.cmp["derived"]["bed_height"], sub)
-    key = f"fields_{c.name}"
-    figs[key] = plots.png_bytes(fig)
+    figs[f"fields_{key}"] = plots.png_bytes(fig)
     flows = [[plots.SOURCE_LABEL.get(n, n)] + [c.cmp["rolls"][n]["flow"][k]["direction"]
                                                for k in ("left_wall", "middle", "right_wall")] for n in sources]
-    return {"name": c.name, "description": c.case.get("description", ""), "facts": case_facts(c),
-            "dir": str(c.dir), "fig": data_uri(figs[key]), "solutions": [infos[c.name][m] for m in c.models],
+    return {"name": c.name, "key": key, "description": c.case.get("description", ""), "facts": case_facts(c),
+            "dir": str(c.dir), "fig": data_uri(figs[f"fields_{key}"]), "solutions": [infos[m] for m in c.models],
             "field_errors": _field_error_rows(c), "flows": flows, "dominant": _dominant_rows(c),
             "rolls": _roll_rows(c, sources)}
 
@@ -224,16 +223,16 @@ def fits_section(cases: list[Case], figs: dict) -> dict | None:
     return out
 
 
-def stability_section(cases: list[Case], figs: dict) -> list[dict]:
+def stability_section(cases: list[Case], keys: dict, figs: dict) -> list[dict]:
     out = []
-    for c in cases:
+    for i, c in enumerate(cases):
         if c.stability is None:
             continue
         curves, gc, qm, at = read_stability(c.stability)
         if not curves:
             out.append({"note": f"{c.stability}: no σ_eff curves found.", "fig": None})
             continue
-        key = f"sigma_eff_{c.name}"
+        key = f"sigma_eff_{keys[i]}"
         desc = ", ".join(f"{k} = {float(v):g}" for k, v in at.items())
         figs[key] = plots.png_bytes(plots.fig_sigma_eff(curves, gc, qm, f"model A, {c.name}" +
                                                         (f" ({desc})" if desc else "")))
@@ -271,34 +270,33 @@ def render(context: dict) -> str:
     return env.get_template("report.html").render(**context)
 
 
-def build_report(dirs: list[Path], out: Path, docs: Path) -> Path:
-    """DIR/index.html (self-contained: figures embedded) and the PNGs beside it."""
-    cases = [Case(d) for d in dirs]   # every input checked before anything is written
+def case_keys(cases: list[Case]) -> dict[int, str]:
+    """A file- and id-safe key per case, unique even when two cases share a name (name, name-2, ...)."""
+    keys, seen = {}, {}
+    for i, c in enumerate(cases):
+        base = re.sub(r"[^A-Za-z0-9_.-]", "_", c.name) or "case"
+        seen[base] = seen.get(base, 0) + 1
+        keys[i] = base if seen[base] == 1 else f"{base}-{seen[base]}"
+    return keys
+
+
+def report_content(cases: list[Case], docs: Path) -> tuple[str, str, dict[str, bytes]]:
+    """(index.html, summary.txt, figures by name) for checked cases; nothing is written here."""
     figs: dict[str, bytes] = {}
-    infos = {c.name: {m: solution_info(c.sols[m], m) for m in c.models} for c in cases}
-    sections = [case_section(c, infos, figs) for c in cases]
+    keys = case_keys(cases)
+    infos = {i: {m: solution_info(c.sols[m], m) for m in c.models} for i, c in enumerate(cases)}
+    sections = [case_section(c, keys[i], infos[i], figs) for i, c in enumerate(cases)]
     figs["rolls_vs_aspect"] = plots.png_bytes(plots.fig_rolls_vs_aspect([c.cmp for c in cases]))
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    overview = overview_rows(cases, infos)
+    overview = overview_rows(cases, keys, infos)
     page = render({
         "title": "Granular convection: DEM versus continuum models " + " and ".join(report_models(cases)),
         "model_names": report_models(cases),
         "subtitle": f"{len(cases)} case(s): " + ", ".join(c.name for c in cases) + f" · generated {now}",
         "overview": overview, "cases": sections,
         "aspect_fig": data_uri(figs["rolls_vs_aspect"]), "fits": fits_section(cases, figs),
-        "stability": stability_section(cases, figs), "bench": bench_section(docs),
+        "stability": stability_section(cases, keys, figs), "bench": bench_section(docs),
         "footer": f"granconv {code_version()} · paper units: length g/ω², time 1/ω, velocity g/ω; "
                   "density = solid volume fraction",
     })
-    out.mkdir(parents=True, exist_ok=True)
-    for k, png in figs.items():
-        with atomic_path(out / f"{k}.png") as tmp:
-            tmp.write_bytes(png)
-    index = out / "index.html"
-    with atomic_path(out / "summary.txt") as tmp:
-        tmp.write_text(summary_text(overview))
-    with atomic_path(index) as tmp:
-        tmp.write_text(page)
-    for p in [index, out / "summary.txt"] + [out / f"{k}.png" for k in figs]:
-        p.chmod(0o644)  # a report is for reading (mkstemp made it private)
-    return index
+    return page, summary_text(overview), figs

@@ -12,7 +12,7 @@ from granconv.case import load_case
 from granconv.errors import InputError
 from granconv.fields import read_fields
 
-from compare.comparison.cli import require
+from compare.comparison.run_dir import require
 
 
 SENSES = ("ccw", "cw")
@@ -37,22 +37,6 @@ def check_compare_record(cj: Path, cmp: dict) -> None:
                 v = r.get(k)
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
                     raise InputError(f"{cj}: rolls.{src}.rolls[{i}].{k} = {v!r} is invalid; allowed: a finite number")
-
-
-def case_dirs(run_dirs) -> list[Path]:
-    out = []
-    for rd in map(Path, run_dirs):
-        if not rd.is_dir():
-            raise InputError(f"run dir {rd}: not a directory")
-        if (rd / "case.toml").exists():
-            out.append(rd)
-            continue
-        subs = sorted(p for p in rd.iterdir() if p.is_dir() and (p / "case.toml").exists())
-        if not subs:
-            raise InputError(f"run dir {rd}: no case.toml in it or in its sub-directories; "
-                             "allowed: a case directory or a sweep directory of case directories")
-        out.extend(subs)
-    return out
 
 
 class Case:

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from compare.comparison.cli import compare_run
+from compare.comparison.stage import compare_run
 from compare.comparison.field_errors import field_errors
 from granconv.fields import read_fields
 
@@ -50,7 +50,7 @@ def test_compare_cli_skip_and_set_aside(run_dir):
     assert p.returncode == 0, p.stderr
     assert "verdict" in p.stdout and "A" in p.stdout
     p2 = run_cli("compare", d)
-    assert "up to date" in p2.stdout
+    assert "up to date" in p2.stderr
     # a new solution B → the old compare.json is kept aside, not overwritten
     write_roll_bed(d / "solution_B.h5", case, continuum_grid(case), stage="solve", seed=9, n_rolls=2, shift=3)
     p3 = run_cli("compare", d)

@@ -129,7 +129,7 @@ def test_fit_cli_equation_skip_and_set_aside(twin_a, tmp_path):
     assert j["methods"]["equation"]["wall_time_s"] > 0
     assert "continuum.T: 7.0 vs 10.0" in j["case_setting_differences"]
     p2 = run_cli("fit", "A", d / "fields.h5", "--case", cpath, "--out", out, "--method", "equation", "--boot", "20")
-    assert "up to date" in p2.stdout
+    assert "up to date" in p2.stderr
     p3 = run_cli("fit", "A", d / "fields.h5", "--case", cpath, "--out", out, "--method", "equation", "--boot", "10")
     assert p3.returncode == 0 and list(tmp_path.glob("fit_A.superseded-*.json"))
 
@@ -163,8 +163,13 @@ def test_fit_cli_bad_input(twin_a, tmp_path):
     g = Grid(case["derived"]["continuum_width"], case["derived"]["continuum_height"], 10, 10)
     z = np.zeros((10, 10))
     write_fields(nophase, g, {"rho": z + 0.3, "jx": z, "jz": z}, case=case)
-    assert_one_line_error(run_cli("fit", "B", nophase, "--case", d / "case.toml", "--out", out), "phase")
-    assert out.read_text() == '{"keep": 1}'  # nothing overwritten
+    fresh = tmp_path / "fresh.json"
+    assert_one_line_error(run_cli("fit", "B", nophase, "--case", d / "case.toml", "--out", fresh), "phase")
+    assert not fresh.exists()
+    # an unrelated file at --out is never set aside or replaced
+    assert_one_line_error(run_cli("fit", "A", d / "fields.h5", "--case", d / "case.toml", "--out", out),
+                          "not a granconv fit artifact")
+    assert out.read_text() == '{"keep": 1}' and not list(tmp_path.glob("fit.superseded-*"))  # nothing overwritten
 
 
 @pytest.mark.slow

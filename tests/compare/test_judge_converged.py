@@ -3,7 +3,7 @@ comparison, and no verdict for a solution that met neither convergence criterion
 import h5py
 import numpy as np
 
-from compare.comparison.cli import compare_run
+from compare.comparison.stage import compare_run
 from compare.comparison.field_errors import field_errors
 from compare.comparison.rolls import find_rolls
 from granconv.fields import Grid, read_fields, stream_function
@@ -68,7 +68,7 @@ def test_compare_refuses_to_judge_a_solution_that_met_no_criterion(tmp_path):
     assert res["matches"]["B"]["verdict"] == "not converged"
     assert res["convergence"]["B"]["judged"] is False and "NOT CONVERGED" in res["convergence"]["B"]["flag"]
     assert res["best_model"] == "A"
-    from compare.comparison.cli import verdict_table
+    from compare.comparison.summary import verdict_table
     table = verdict_table(res)
     assert "NOT CONVERGED after 400 periods" in table and "[periodic, 12 periods]" in table
 

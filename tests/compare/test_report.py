@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from compare.comparison.cli import compare_run
+from compare.comparison.stage import compare_run
 from granconv.case import case_config, validate
 
 from tests.helpers.cli import assert_one_line_error, run_cli
