@@ -25,13 +25,13 @@ from pathlib import Path
 
 from dask.base import tokenize
 
-from granconv.artifacts import atomic_path, set_aside
+from granconv.artifacts import atomic_path, file_hash, set_aside
 from granconv.case import case_config
 from granconv.case_toml import case_toml
 from granconv.errors import InputError
 
 from compare.sweep.file import SEED_STAGE, Sweep
-from compare.sweep.status import n_failed, table, write_state
+from compare.sweep.status import STATE, n_failed, table, write_state
 from compare.sweep.tasks import (DEPENDS, OK, STAGES, SWEEP_DIR_ENV, SWEEP_RUN_ENV, StageCrash, kill_leftovers,
                                  run_stage)
 
@@ -87,15 +87,27 @@ def _write_case(p: Path, text: str) -> None:
     _write_text(p, text)
 
 
+def _set_aside_other_sweep(out: Path, src: str) -> None:
+    """OUT/sweep.toml := this sweep's file; another sweep's file and its state file are set aside
+    (tagged with the old file's hash), never replaced, so its record stays readable."""
+    old = out / "sweep.toml"
+    if old.is_file() and old.read_text() == src:
+        return
+    if old.exists():
+        tag = file_hash(old) if old.is_file() else None
+        for p in (old, out / STATE):
+            if p.exists():
+                set_aside(p, old_hash=tag)
+    elif (out / STATE).exists():  # a state file without its sweep file: not this sweep's either
+        set_aside(out / STATE)
+    _write_text(old, src)
+
+
 def prepare(sweep: Sweep, out: Path) -> list[Path]:
     """Write OUT/sweep.toml and CASE_DIR/case.toml for every case (atomic; a different old file is set aside)."""
     dirs = []
     try:
-        src = sweep.path.read_text()
-        if not (out / "sweep.toml").is_file() or (out / "sweep.toml").read_text() != src:
-            if (out / "sweep.toml").exists():
-                set_aside(out / "sweep.toml")
-            _write_text(out / "sweep.toml", src)
+        _set_aside_other_sweep(out, sweep.path.read_text())
         for sc in sweep.cases:
             cdir = out / sc.name
             cdir.mkdir(exist_ok=True)
@@ -507,7 +519,8 @@ def _report(client, sweep, out, state, env=None) -> None:
     spec = {"case": "(sweep)", "stage": "report", "case_dir": str(out),
             "argv": ["report", *[str(out / c) for c in complete], "--out", str(out / "report"),
                      *sweep.options.get("report", [])],
-            "inputs": inputs, "outputs": ["report/index.html"], "options": {}, "env": dict(env or {})}
+            "inputs": inputs, "outputs": ["report/report.json", "report/index.html"], "options": {},
+            "env": dict(env or {})}
     f = client.submit(run_stage, spec, key=f"report-{os.getpid()}-{time.time()}", pure=False,
                       retries=sweep.retries)
     try:

@@ -6,14 +6,14 @@ Worker-side and self-contained (workers import only this module). A task
 2. kills leftovers of an earlier, killed sweep still running this very stage
    (processes whose environment holds exactly this stage's marker; never by path prefix);
 3. checks its inputs are complete artifacts (never reads a partial file);
-4. skips the stage when the runner's ledger says its outputs were made from
-   exactly these inputs ("up-to-date"); otherwise runs `granconv STAGE ...` with
-   stdout/stderr appended to CASE_DIR/logs/<stage>.log — the stage itself also
-   skips up-to-date work and writes its artifact atomically;
-5. classifies the exit: 0 → "done" (outputs verified, ledger written
-   atomically), 2 with "not available in this build" → "unavailable", 2/3 →
-   "failed" with the stage's one-line reason; anything else (a crash, a signal)
-   raises `StageCrash` so that Dask retries it.
+4. asks the stage for the input hash its output would carry — in-process through the stage
+   API (`granconv.stage.Stage.input_hash`), or `STAGE ... --input-hash` when another program
+   runs the stages — and skips it when up to date by the stage's own rule (the record carries
+   this hash and every output exists: "up-to-date"); there is no second ledger. Otherwise it
+   runs `granconv STAGE ...` with stdout/stderr appended to CASE_DIR/logs/<stage>.log;
+5. classifies the exit: 0 → "done" (the record checked to carry the hash), 2 with "not
+   available in this build" → "unavailable", 2/3 → "failed" with the stage's one-line reason;
+   anything else (a crash, a signal) raises `StageCrash` so that Dask retries it.
 """
 from __future__ import annotations
 
@@ -75,21 +75,20 @@ def cli_command() -> list[str]:
     return shlex.split(env) if env else [sys.executable, "-m", "granconv.cli"]
 
 
-def digest(path: Path) -> str | None:
-    """Identity of a complete artifact: its input_hash for HDF5, a content hash otherwise; None if unusable."""
-    from granconv.artifacts import file_hash, stored_hash
+def complete(path: Path) -> bool:
+    """A complete artifact: an HDF5 file with its provenance, a parseable JSON file, any other non-empty file."""
+    from granconv.artifacts import stored_hash
 
     if not path.is_file() or path.stat().st_size == 0:
-        return None
+        return False
     if path.suffix == ".h5":
-        h = stored_hash(path)
-        return f"h5:{h}" if h else None
+        return stored_hash(path) is not None
     if path.suffix == ".json":
         try:
             json.loads(path.read_text())
         except (OSError, ValueError):
-            return None
-    return f"sha:{file_hash(path)}"
+            return False
+    return True
 
 
 def _environ(pid: int) -> dict:
@@ -152,31 +151,6 @@ def kill_stale(marker: str, log=None) -> list[int]:
     return kill_leftovers({MARKER_ENV: marker}, log=log)
 
 
-def code_fingerprint() -> str:
-    """Size and mtime of every source file that runs a stage: edited code (committed or not)
-    makes the runner hand the stage back to the stage's own up-to-date check."""
-    from granconv.artifacts import config_hash
-
-    if os.environ.get(CLI_ENV):  # another program runs the stages: its own files are the code
-        files = [Path(x) for x in cli_command() if os.path.isfile(x) and not os.access(x, os.X_OK)]
-    else:
-        from granconv import code_version
-
-        root = Path(__file__).resolve().parents[2]
-        files = [p for pkg in ("granconv", "dem_cases", "coarse_grain", "continuum", "compare")
-                 for p in sorted((root / pkg).rglob("*")) if p.suffix in (".py", ".in", ".tmpl", ".txt")
-                 or p.parent.name == "templates"]
-        files.append(Path(code_version()))
-    sig = []
-    for p in files:
-        try:
-            st = p.stat()
-            sig.append((str(p), st.st_size, st.st_mtime_ns))
-        except OSError:
-            sig.append(str(p))
-    return config_hash(sig)
-
-
 def _missing_module(cli_stage: str) -> str | None:
     """The stage's CLI module when it is not importable in this build (default CLI only)."""
     if os.environ.get(CLI_ENV):
@@ -206,97 +180,159 @@ def _reason(text: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
-def run_stage(spec: dict, *upstream: dict) -> dict:
-    """Run one stage of one case (a Dask task); returns a status dict (see module doc)."""
-    from granconv.artifacts import config_hash
+class Query:
+    """The stage a task runs, asked for its would-be input hash without running it."""
 
-    case, stage = spec["case"], spec["stage"]
-    cdir = Path(spec["case_dir"])
-    res = {"case": case, "stage": stage, "status": "", "reason": "", "seconds": 0.0,
-           "host": socket.gethostname()}
-    bad = [u for u in upstream if u.get("status") not in OK]
-    if bad:
-        u = bad[0]
-        res.update(status="blocked", reason=f"needs {u['stage']} ({u['status']})")
-        return res
-    argv_t, inputs, outputs = STAGES[stage] if stage in STAGES else (spec["argv"], spec["inputs"], spec["outputs"])
-    argv = [a.replace("{dir}", str(cdir)) for a in spec.get("argv", argv_t)]
-    inputs, outputs = spec.get("inputs", inputs), spec.get("outputs", outputs)
-    meta = cdir / ".sweep"
-    logs = cdir / "logs"
-    meta.mkdir(parents=True, exist_ok=True)
-    logs.mkdir(parents=True, exist_ok=True)
-    marker = f"{cdir}::{stage}"
-    kill_stale(marker)
+    def __init__(self, argv: list[str], cdir: Path, outputs: list[str], env: dict):
+        self.argv, self.cdir, self.env = argv, cdir, env
+        self.outputs = [cdir / o for o in outputs]  # the record first (a foreign program's rule)
+        self.stage = None
 
-    digests = {}
-    for name in inputs:
-        d = digest(cdir / name)
-        if d is None:
-            res.update(status="failed", reason=f"input {name} missing or incomplete")
-            return res
-        digests[name] = d
-    key = config_hash(stage, argv_t, digests, spec.get("options", {}), code_fingerprint())
-    ledger = meta / f"{stage}.json"
-    try:
-        led = json.loads(ledger.read_text()) if ledger.is_file() else None
-    except (OSError, ValueError):
-        led = None
-    if led and led.get("key") == key and all(digest(cdir / o) == led["outputs"].get(o) for o in outputs):
-        res.update(status="up-to-date")
-        return res
-    before = {o: digest(cdir / o) for o in outputs}
-    ledger.unlink(missing_ok=True)
-    for o in outputs:  # temp files left by a killed writer (never read by anyone)
-        for part in (cdir / o).parent.glob(f".{Path(o).name}.*.part"):
-            part.unlink(missing_ok=True)
+    def _in_process(self):
+        """The stage built from the argv by its own CLI module (None: not a stage of this build)."""
+        import argparse
+        import contextlib
+        import importlib
 
-    missing = _missing_module(argv[0])
-    if missing:
-        res.update(status="unavailable",
-                   reason=f"granconv: error: stage {argv[0]!r} {UNAVAILABLE_MARK} (no module {missing})")
-        return res
-    cmd = cli_command() + argv + list(spec.get("extra_args", []))
-    if shutil.which("setpriv"):  # the stage dies with its worker instead of running on orphaned
-        cmd = ["setpriv", "--pdeathsig", "KILL", "--"] + cmd
+        from granconv.cli import SUBCOMMANDS
+
+        module = dict((n, m) for n, m, _ in SUBCOMMANDS).get(self.argv[0])
+        mod = importlib.import_module(module) if module else None
+        if mod is None or not hasattr(mod, "stage_from_args"):
+            return None
+        parser = argparse.ArgumentParser(prog=f"granconv {self.argv[0]}", add_help=False)
+        mod.add_arguments(parser)
+        try:
+            args = parser.parse_args(self.argv[1:])
+        except SystemExit:  # the stage itself reports bad arguments when it runs
+            return None
+        with contextlib.chdir(self.cdir):
+            stage = mod.stage_from_args(args)
+            self.outputs = [self.cdir / o for o in stage.outputs()]
+        return stage
+
+    def input_hash(self) -> str | None:
+        """The hash, or None when it cannot be asked; InputError when the stage refuses its inputs."""
+        import contextlib
+
+        if os.environ.get(CLI_ENV):
+            return self._foreign_hash()
+        self.stage = self._in_process()
+        if self.stage is None:
+            return None
+        with contextlib.chdir(self.cdir):
+            return self.stage.input_hash()
+
+    def _foreign_hash(self) -> str | None:
+        from granconv.errors import InputError
+
+        cmd = cli_command() + self.argv + ["--input-hash"]
+        p = subprocess.run(cmd, cwd=self.cdir, env=self.env, capture_output=True, text=True,
+                           stdin=subprocess.DEVNULL)
+        lines = p.stdout.split()
+        if p.returncode == 2:
+            raise InputError(_reason(p.stderr).removeprefix("granconv: error: "))
+        return lines[-1] if p.returncode == 0 and lines else None
+
+    def up_to_date(self, h: str) -> bool:
+        """The stage's own rule: its record carries this hash and every declared output exists."""
+        from granconv.artifacts import stored_hash
+
+        return stored_hash(self.outputs[0]) == h and all(o.exists() for o in self.outputs)
+
+
+def _stage_env(spec: dict, marker: str) -> dict:
     env = dict(os.environ)
     env.update(spec.get("env", {}))
     env[MARKER_ENV] = marker
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         env.setdefault(var, str(spec.get("threads", 1)))
-    _write_json_atomic(meta / f"{stage}.started", {"time": time.time(), "host": res["host"], "pid": os.getpid()})
+    return env
+
+
+def _launch(cmd: list[str], cdir: Path, env: dict, stage: str, host: str) -> tuple[int, str, float, Path]:
+    """Run the stage's command; its output appended to CASE_DIR/logs/<stage>.log. (exit, output, seconds, log)."""
+    logs = cdir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    if shutil.which("setpriv"):  # the stage dies with its worker instead of running on orphaned
+        cmd = ["setpriv", "--pdeathsig", "KILL", "--"] + cmd
     t0 = time.time()
     log_path = logs / f"{stage}.log"
     console = logs / f".{stage}.console"  # live output; appended to the log when the stage ends
     stamp = time.strftime('%Y-%m-%d %H:%M:%S')
     with open(console, "wb") as out:
-        proc = subprocess.run(cmd, cwd=cdir, env=env, stdout=out, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL)
+        proc = subprocess.run(cmd, cwd=cdir, env=env, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     body = console.read_bytes().decode(errors="replace")
-    res["seconds"] = round(time.time() - t0, 3)
+    seconds = round(time.time() - t0, 3)
     with open(log_path, "a") as log:  # the stage may write its own log there too: append, never clobber
-        log.write(f"=== granconv sweep, {stamp}, {res['host']}: $ {shlex.join(cmd)}\n{body}"
+        log.write(f"=== granconv sweep, {stamp}, {host}: $ {shlex.join(cmd)}\n{body}"
                   f"{'' if body.endswith(chr(10)) or not body else chr(10)}"
-                  f"=== exit {proc.returncode} after {res['seconds']:.1f} s\n")
+                  f"=== exit {proc.returncode} after {seconds:.1f} s\n")
     console.unlink(missing_ok=True)
-    (meta / f"{stage}.started").unlink(missing_ok=True)
-    rc = proc.returncode
+    return proc.returncode, body, seconds, log_path
+
+
+def _classify(res: dict, rc: int, body: str, query: Query, h: str | None, log_path: Path) -> dict:
+    from granconv.artifacts import stored_hash
+
     if rc == 0:
-        outs = {}
-        for o in outputs:
-            d = digest(cdir / o)
-            if d is None:
-                res.update(status="failed", reason=f"exit 0 but {o} missing or incomplete")
-                return res
-            outs[o] = d
-        _write_json_atomic(ledger, {"key": key, "outputs": outs, "argv": argv, "seconds": res["seconds"]})
-        res["status"] = "up-to-date" if outs == before else "done"  # the stage found its output current
-        return res
+        bad = next((o for o in query.outputs if not complete(o)), None)
+        if bad is not None:
+            return {**res, "status": "failed", "reason": f"exit 0 but {bad.name} missing or incomplete"}
+        if h is not None and stored_hash(query.outputs[0]) != h:
+            return {**res, "status": "failed", "reason": f"exit 0 but {query.outputs[0].name} was not made from "
+                                                         "the inputs the stage declared"}
+        return {**res, "status": "done"}
     if rc == 2 and UNAVAILABLE_MARK in body:
-        res.update(status="unavailable", reason=_reason(body))
-        return res
+        return {**res, "status": "unavailable", "reason": _reason(body)}
     if rc in (2, 3):
-        res.update(status="failed", reason=_reason(body))
-        return res
+        return {**res, "status": "failed", "reason": _reason(body)}
     why = f"killed by signal {-rc}" if rc < 0 else f"exit {rc}"
-    raise StageCrash(case, stage, f"{why}: {_reason(body)} (see {log_path})")
+    raise StageCrash(res["case"], res["stage"], f"{why}: {_reason(body)} (see {log_path})")
+
+
+def _task_plan(spec: dict) -> tuple[list[str], list[str], list[str]]:
+    """(argv, inputs, outputs) of a task: the stage table's, overridden by the spec's own."""
+    stage, cdir = spec["stage"], spec["case_dir"]
+    argv_t, inputs, outputs = STAGES.get(stage, (spec.get("argv"), spec.get("inputs"), spec.get("outputs")))
+    argv = [a.replace("{dir}", str(cdir)) for a in spec.get("argv", argv_t)] + list(spec.get("extra_args", []))
+    return argv, spec.get("inputs", inputs), spec.get("outputs", outputs)
+
+
+def run_stage(spec: dict, *upstream: dict) -> dict:
+    """Run one stage of one case (a Dask task); returns a status dict (see module doc)."""
+    from granconv.errors import InputError
+
+    case, stage = spec["case"], spec["stage"]
+    cdir = Path(spec["case_dir"])
+    res = {"case": case, "stage": stage, "status": "", "reason": "", "seconds": 0.0, "host": socket.gethostname()}
+    bad = [u for u in upstream if u.get("status") not in OK]
+    if bad:
+        return {**res, "status": "blocked", "reason": f"needs {bad[0]['stage']} ({bad[0]['status']})"}
+    argv, inputs, outputs = _task_plan(spec)
+    marker = f"{cdir}::{stage}"
+    kill_stale(marker)
+    missing_input = next((n for n in inputs if not complete(cdir / n)), None)
+    if missing_input is not None:
+        return {**res, "status": "failed", "reason": f"input {missing_input} missing or incomplete"}
+    missing = _missing_module(argv[0])
+    if missing:
+        return {**res, "status": "unavailable",
+                "reason": f"granconv: error: stage {argv[0]!r} {UNAVAILABLE_MARK} (no module {missing})"}
+    env = _stage_env(spec, marker)
+    query = Query(argv, cdir, outputs, env)
+    try:
+        h = query.input_hash()
+    except InputError as e:
+        return {**res, "status": "failed", "reason": f"granconv: error: {e}"}
+    if h is not None and query.up_to_date(h):
+        return {**res, "status": "up-to-date"}
+    for o in query.outputs:  # temp files left by a killed writer (never read by anyone)
+        for part in o.parent.glob(f".{o.name}.*.part"):
+            part.unlink(missing_ok=True)
+    meta = cdir / ".sweep"
+    meta.mkdir(parents=True, exist_ok=True)
+    _write_json_atomic(meta / f"{stage}.started", {"time": time.time(), "host": res["host"], "pid": os.getpid()})
+    rc, body, res["seconds"], log_path = _launch(cli_command() + argv, cdir, env, stage, res["host"])
+    (meta / f"{stage}.started").unlink(missing_ok=True)
+    return _classify(res, rc, body, query, h, log_path)

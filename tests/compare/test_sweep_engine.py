@@ -2,8 +2,8 @@
 
 Most tests drive the engine with a stand-in stage program (`STANDIN` below, run through
 the documented hook GRANCONV_SWEEP_CLI) that follows the stage contract exactly: reads its
-inputs with `open_artifact` (refusing partial files), skips when up to date, writes
-atomically with an input hash, and computes deterministic numbers from the case seed
+inputs with `open_artifact` (refusing partial files), prints its would-be input hash on
+`--input-hash`, skips when up to date, writes atomically with that hash in its record, and computes deterministic numbers from the case seed
 and its inputs, slowly, in chunks, so that a kill lands mid-stage and mid-write. That
 isolates what the engine guarantees from the cost and the progress of the real stages;
 tests against the real stages follow (skipped until they land).
@@ -58,6 +58,13 @@ def read(path, what):
     with open_artifact(path, what) as f:
         return f.attrs["input_hash"], f["value"][()]
 
+def ask(a, h):
+    """`--input-hash`: print the hash the output would carry and run nothing (the stage contract)."""
+    if "--input-hash" in a:
+        print(h)
+        return True
+    return False
+
 def main(a):
     stage = a[0]
     if stage in os.environ.get("STANDIN_UNAVAILABLE", "").split(","):
@@ -65,51 +72,63 @@ def main(a):
     if stage == "dem":
         case = load_case(a[1]); out = Path(a[a.index("--out") + 1])
         h = config_hash("dem", case_config(case))
+        if ask(a, h): return 0
         rng = np.random.default_rng(case["run"]["seed"])
         time.sleep(SLEEP)
         h5_out(out / "particles.h5", h, case, "dem", rng.normal(size=4000) * case["drive"]["gamma"])
     elif stage == "cg":
         hin, v = read(a[1], "particles")
         case = load_case(Path(a[1]).parent / "case.toml")
+        h = config_hash("cg", CG_VERSION, hin)
+        if ask(a, h): return 0
         crash = Path(a[1]).parent / "crash_once"
         if crash.exists():  # a transient crash: Dask must retry it
             crash.unlink(); os.kill(os.getpid(), 9)
-        h5_out(Path(a[a.index("--out") + 1]), config_hash("cg", CG_VERSION, hin), case, "cg", np.cumsum(v) + (CG_VERSION - 1))
+        h5_out(Path(a[a.index("--out") + 1]), h, case, "cg", np.cumsum(v) + (CG_VERSION - 1))
     elif stage == "solve":
         model = a[1]; case = load_case(a[2]); out = Path(a[a.index("--out") + 1])
+        h = config_hash("solve", model, case_config(case))
+        if ask(a, h): return 0
         if case["continuum"]["T"] > 500:
             print(f"granconv: solver stopped: model {model} blew up at t = 3.2 (CFL limit)", file=sys.stderr); return 3
-        h = config_hash("solve", model, case_config(case))
         rng = np.random.default_rng([case["run"]["seed"], ord(model)])
         time.sleep(SLEEP / 2)
         h5_out(out / f"solution_{model}.h5", h, case, "solve", rng.normal(size=2000) * case["continuum"]["T"])
     elif stage == "seeds":
         ins = a[1:a.index("--case")]; case = load_case(a[a.index("--case") + 1]); out = Path(a[a.index("--out") + 1])
         reads = [read(p, "fields") for p in ins]
-        h5_out(out, config_hash("seeds", [h for h, _ in reads]), case, "cg", np.mean([v for _, v in reads], axis=0))
+        h = config_hash("seeds", [h for h, _ in reads])
+        if ask(a, h): return 0
+        h5_out(out, h, case, "cg", np.mean([v for _, v in reads], axis=0))
     elif stage == "fit":
         model = a[1]; hin, v = read(a[2], "fields"); case = load_case(a[a.index("--case") + 1])
         out = Path(a[a.index("--out") + 1])
+        h = config_hash("fit", model, hin)
+        if ask(a, h): return 0
         time.sleep(SLEEP / 2)
-        write_json_atomic(out, {"input_hash": config_hash("fit", model, hin), "model": model,
-                                "T": float(np.mean(v)), "R": float(np.std(v))})
+        write_json_atomic(out, {"input_hash": h, "model": model, "T": float(np.mean(v)), "R": float(np.std(v))})
     elif stage == "compare":
         d = Path(a[1]); case = load_case(d / "case.toml")
-        _, f = read(d / "fields.h5", "fields")
-        _, sa = read(d / "solution_A.h5", "solution A"); _, sb = read(d / "solution_B.h5", "solution B")
+        hf, f = read(d / "fields.h5", "fields")
+        ha, sa = read(d / "solution_A.h5", "solution A"); hb, sb = read(d / "solution_B.h5", "solution B")
         fits = {m: json.loads((d / f"fit_{m}.json").read_text()) for m in "AB"}
-        res = {"case": case["name"], "err_A": float(np.abs(f[:2000] - sa).mean()),
+        h = config_hash("compare", hf, ha, hb, [fits[m]["input_hash"] for m in "AB"])
+        if ask(a, h): return 0
+        res = {"input_hash": h, "case": case["name"], "err_A": float(np.abs(f[:2000] - sa).mean()),
                "err_B": float(np.abs(f[:2000] - sb).mean()), "T_A": fits["A"]["T"]}
         time.sleep(SLEEP / 2)
-        write_json_atomic(d / "compare.json", res)
         with atomic_path(d / "compare.csv") as tmp:
             tmp.write_text("case,err_A,err_B\n" + f"{res['case']},{res['err_A']:.17g},{res['err_B']:.17g}\n")
+        write_json_atomic(d / "compare.json", res)
     elif stage == "report":
         out = Path(a[a.index("--out") + 1]); dirs = a[1:a.index("--out")]
         rows = [json.loads((Path(x) / "compare.json").read_text()) for x in dirs]
+        h = config_hash("report", sorted(r["input_hash"] for r in rows))
+        if ask(a, h): return 0
         out.mkdir(parents=True, exist_ok=True)
         with atomic_path(out / "index.html") as tmp:
             tmp.write_text("<html><body>" + "".join(f"<p>{r['case']} {r['err_A']:.17g}</p>" for r in sorted(rows, key=str)) + "</body></html>")
+        write_json_atomic(out / "report.json", {"input_hash": h})
     else:
         print(f"granconv: error: unknown stage {stage}", file=sys.stderr); return 2
     return 0
@@ -210,7 +229,7 @@ def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
     logs = sorted((out).glob("*/logs/cg.log"))
     assert len(logs) == 2 and "=== exit 0" in logs[0].read_text()
 
-    # rerun: every stage skipped by the runner's own check, nothing relaunched, same results
+    # rerun: every stage skipped by its own rule (the would-be input hash it reports), nothing relaunched
     p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
     assert p.returncode == 0, p.stderr
     assert set(states(out).values()) == {"up-to-date"}
