@@ -323,10 +323,8 @@ def _check_option_words(path, st: str, args: list) -> None:
         wants_value = "=" not in w and acts[0].nargs != 0
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read, expand and validate a sweep file; any problem is one InputError line."""
-    path = Path(path)
-    data = read_toml(path, "sweep file")
+def _header(path, data: dict) -> tuple[str, str, bool, str]:
+    """name, description, report, solve_at of a sweep file, checked."""
     for k in data:
         if k not in TOP_KEYS:
             raise _err(path, f"unknown key {k!r} (typo?); allowed: {', '.join(sorted(TOP_KEYS))}")
@@ -341,20 +339,17 @@ def load_sweep(path: str | Path) -> Sweep:
     report = data.get("report", True)
     if not isinstance(report, bool):
         raise _err(path, f"report = {report!r} is invalid; allowed: true or false")
-    stages = _stages(path, data)
-    seeds = _seeds(path, data)
     solve_at = data.get("solve_at", "fit")
     if solve_at not in SOLVE_AT:
         raise _err(path, f"solve_at = {solve_at!r} is invalid; allowed: {', '.join(map(repr, SOLVE_AT))}")
-    dem_ranks, retries, slurm = _engine(path, data)
-    base, base_name = _base_raw(path, data)
-    if not isinstance(base, dict):
-        raise _err(path, "base case must be a table")
+    return name, desc, report, solve_at
 
+
+def _tables(path, data: dict) -> tuple[dict, dict, list]:
+    """[set] (flattened), [axes] and the [[zip]] tables of a sweep file, checked for their shape."""
     sets = data.get("set", {})
     if not isinstance(sets, dict):
         raise _err(path, f"[set] must be a table, got {sets!r}")
-    sets = _flatten(path, sets, "set key")
     axes_t = data.get("axes", {})
     if not isinstance(axes_t, dict):
         raise _err(path, f"[axes] must be a table, got {axes_t!r}")
@@ -363,8 +358,34 @@ def load_sweep(path: str | Path) -> Sweep:
         zips_t = [zips_t]
     if not isinstance(zips_t, list) or not all(isinstance(z, dict) for z in zips_t):
         raise _err(path, "zip must be [[zip]] tables of equal-length lists")
+    return _flatten(path, sets, "set key"), axes_t, zips_t
 
-    # each product axis is a list of {key: value} points
+
+def _zip_axis(path, i: int, z: dict, seen: dict) -> tuple[list[dict], list | None]:
+    """The points of zip #i+1 (a list of {key: value}) and its labels (or None)."""
+    z = dict(z)
+    lab = z.pop("label", None)
+    flat = _flatten(path, z, f"zip #{i + 1} key", ranges=True)
+    if not flat:
+        raise _err(path, f"zip #{i + 1} is empty; allowed: at least one key with a list")
+    lists = {k: _axis_values(path, k, v) for k, v in flat.items()}
+    lens = {k: len(v) for k, v in lists.items()}
+    if len(set(lens.values())) != 1:
+        raise _err(path, f"zip #{i + 1}: lists of unequal length {lens}; allowed: equal lengths")
+    for k in lists:
+        if k in seen:
+            raise _err(path, f"zip key {k!r} is also given in [{seen[k]}]; allowed: each key once")
+        seen[k] = f"zip #{i + 1}"
+    n = next(iter(lens.values()))
+    if lab is not None and (not isinstance(lab, list) or len(lab) != n or not all(
+            isinstance(x, str) and re.fullmatch(r"[A-Za-z0-9_]{1,24}", x) for x in lab)):
+        raise _err(path, f"zip #{i + 1}: label = {lab!r} is invalid; allowed: a list of {n} short names "
+                         "of letters, digits and '_'")
+    return [{k: lists[k][j] for k in lists} for j in range(n)], lab
+
+
+def _axes(path, axes_t: dict, zips_t: list, sets: dict) -> tuple[list[list[dict]], dict[int, list], dict]:
+    """Product axes (each a list of {key: value} points), zip labels by axis index, where each key is given."""
     axes: list[list[dict]] = []
     seen: dict[str, str] = {k: "set" for k in sets}
     for key, v in _flatten(path, axes_t, "axis", ranges=True).items():
@@ -374,31 +395,63 @@ def load_sweep(path: str | Path) -> Sweep:
         axes.append([{key: x} for x in _axis_values(path, key, v)])
     labels: dict[int, list] = {}  # product-axis index → slug labels of a zip's points
     for i, z in enumerate(zips_t):
-        z = dict(z)
-        lab = z.pop("label", None)
-        flat = _flatten(path, z, f"zip #{i + 1} key", ranges=True)
-        if not flat:
-            raise _err(path, f"zip #{i + 1} is empty; allowed: at least one key with a list")
-        lists = {k: _axis_values(path, k, v) for k, v in flat.items()}
-        lens = {k: len(v) for k, v in lists.items()}
-        if len(set(lens.values())) != 1:
-            raise _err(path, f"zip #{i + 1}: lists of unequal length {lens}; allowed: equal lengths")
-        for k in lists:
-            if k in seen:
-                raise _err(path, f"zip key {k!r} is also given in [{seen[k]}]; allowed: each key once")
-            seen[k] = f"zip #{i + 1}"
-        n = next(iter(lens.values()))
+        points, lab = _zip_axis(path, i, z, seen)
         if lab is not None:
-            if not isinstance(lab, list) or len(lab) != n or not all(
-                    isinstance(x, str) and re.fullmatch(r"[A-Za-z0-9_]{1,24}", x) for x in lab):
-                raise _err(path, f"zip #{i + 1}: label = {lab!r} is invalid; allowed: a list of {n} short names "
-                                 "of letters, digits and '_'")
             labels[len(axes)] = lab
-        axes.append([{k: lists[k][j] for k in lists} for j in range(n)])
+        axes.append(points)
     total = math.prod(len(a) for a in axes) if axes else 1
     if total > MAX_CASES:
         raise _err(path, f"{total} cases; allowed: at most {MAX_CASES}")
+    return axes, labels, seen
 
+
+def _make_case(path, idx: int, combo, axes, labels, base: dict, base_name: str, sets: dict, name: str,
+               desc: str) -> SweepCase:
+    """Case #idx+1 of the product: the base with the set keys and this combination of axis points."""
+    varied = {k: v for point in combo for k, v in point.items()}
+    slug_parts = []
+    for ai, point in enumerate(combo):
+        if ai in labels:
+            slug_parts.append(labels[ai][axes[ai].index(point)])
+        else:
+            slug_parts += [f"{k.split('.')[1]}{_fmt(v)}" for k, v in point.items()]
+    raw = copy.deepcopy(base)
+    raw["name"] = base_name
+    label = ", ".join(f"{k}={v!r}" for k, v in varied.items()) or "base"
+    if varied:  # the base's description is of the base, not of this variation of it
+        raw["description"] = _case_description(name, desc, [labels[ai][axes[ai].index(p)]
+                                                           for ai, p in enumerate(combo) if ai in labels], varied)
+    try:
+        for k, v in {**sets, **varied}.items():
+            _set_key(raw, k, v)
+        case = validate(raw, source="case")
+    except InputError as e:
+        msg = str(e).removeprefix("case: ")
+        raise _err(path, f"case #{idx + 1} ({label}): {msg}") from None
+    cname = _slug(name, slug_parts, config_hash(case_config(case))[:8])
+    if not NAME_RE.fullmatch(cname) or ".." in cname or "/" in cname:  # cannot happen; belt and braces
+        raise _err(path, f"case #{idx + 1}: generated name {cname!r} is unsafe")
+    case = validate({**case_config(case), "name": cname}, source="case")
+    try:  # the case file the sweep will write must read back as this case: checked before anything is written
+        case_toml(case_config(case))
+    except InputError as e:
+        raise _err(path, f"case #{idx + 1} ({label}): {e}") from None
+    return SweepCase(name=cname, case=case, varied=varied)
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read, expand and validate a sweep file; any problem is one InputError line."""
+    path = Path(path)
+    data = read_toml(path, "sweep file")
+    name, desc, report, solve_at = _header(path, data)
+    stages = _stages(path, data)
+    seeds = _seeds(path, data)
+    dem_ranks, retries, slurm = _engine(path, data)
+    base, base_name = _base_raw(path, data)
+    if not isinstance(base, dict):
+        raise _err(path, "base case must be a table")
+    sets, axes_t, zips_t = _tables(path, data)
+    axes, labels, seen = _axes(path, axes_t, zips_t, sets)
     sweep = Sweep(path=path, name=name, description=desc, stages=stages, report=report,
                   dem_ranks=dem_ranks, retries=retries, slurm=slurm, options=_options(path, data, stages),
                   varied_keys=tuple(k for a in axes for k in a[0]), solve_at=solve_at, seeds=seeds)
@@ -408,38 +461,11 @@ def load_sweep(path: str | Path) -> Sweep:
         sets = {**sets, "run.seed": seeds[0]}
     names: dict[str, int] = {}
     for idx, combo in enumerate(itertools.product(*axes) if axes else [()]):
-        varied = {k: v for point in combo for k, v in point.items()}
-        slug_parts = []
-        for ai, point in enumerate(combo):
-            if ai in labels:
-                slug_parts.append(labels[ai][axes[ai].index(point)])
-            else:
-                slug_parts += [f"{k.split('.')[1]}{_fmt(v)}" for k, v in point.items()]
-        raw = copy.deepcopy(base)
-        raw["name"] = base_name
-        label = ", ".join(f"{k}={v!r}" for k, v in varied.items()) or "base"
-        if varied:  # the base's description is of the base, not of this variation of it
-            raw["description"] = _case_description(name, desc, [labels[ai][axes[ai].index(p)]
-                                                               for ai, p in enumerate(combo) if ai in labels], varied)
-        try:
-            for k, v in {**sets, **varied}.items():
-                _set_key(raw, k, v)
-            case = validate(raw, source="case")
-        except InputError as e:
-            msg = str(e).removeprefix("case: ")
-            raise _err(path, f"case #{idx + 1} ({label}): {msg}") from None
-        h8 = config_hash(case_config(case))[:8]
-        cname = _slug(name, slug_parts, h8)
-        if not NAME_RE.fullmatch(cname) or ".." in cname or "/" in cname:  # cannot happen; belt and braces
-            raise _err(path, f"case #{idx + 1}: generated name {cname!r} is unsafe")
-        if cname in names:
-            raise _err(path, f"cases #{names[cname] + 1} and #{idx + 1} ({label}) are identical; "
+        sc = _make_case(path, idx, combo, axes, labels, base, base_name, sets, name, desc)
+        if sc.name in names:
+            label = ", ".join(f"{k}={v!r}" for k, v in sc.varied.items()) or "base"
+            raise _err(path, f"cases #{names[sc.name] + 1} and #{idx + 1} ({label}) are identical; "
                              "allowed: distinct values on every axis")
-        names[cname] = idx
-        case = validate({**case_config(case), "name": cname}, source="case")
-        try:  # the case file the sweep will write must read back as this case: checked before anything is written
-            case_toml(case_config(case))
-        except InputError as e:
-            raise _err(path, f"case #{idx + 1} ({label}): {e}") from None
-        sweep.cases.append(SweepCase(name=cname, case=case, varied=varied))
+        names[sc.name] = idx
+        sweep.cases.append(sc)
     return sweep
