@@ -116,7 +116,7 @@ def artifact_kind(path: str | os.PathLike) -> dict | None:
                 obj = {k: _text(f.attrs[k]) for k in ("stage", "model") if k in f.attrs}
     except (OSError, ValueError):
         return None
-    return {k: (str(obj[k]) if obj.get(k) is not None else None) for k in ("stage", "model")}
+    return {k: (str(obj[k]) if obj.get(k) not in (None, "") else None) for k in ("stage", "model")}
 
 
 def check_kind(path: str | os.PathLike, what: str, stages: tuple[str, ...], model: str | None = None) -> None:
