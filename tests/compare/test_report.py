@@ -128,3 +128,29 @@ def test_report_stale_compare_is_refused(tmp_path):
     case = validate({**case_config(small_case(box={"height_mm": 45.0}, fill={"layers": 27.0})), "name": "square"})
     write_roll_bed(d / "fields.h5", case, continuum_grid(case, 24, 36), err=1e-3, seed=7)  # new fields, old compare.json
     assert_one_line_error(run_cli("report", d, "--out", tmp_path / "r"), "compare.json", "other fields")
+
+
+def test_report_escapes_artifact_text_and_keeps_same_named_cases_apart(tmp_path):
+    """Text from artifacts (fit method names, messages, flow directions, descriptions) is escaped;
+    two cases with one name get their own figure file and HTML id."""
+    root = tmp_path / "sweep"
+    root.mkdir()
+    d1 = _case_dir(root, "twin", 45.0, fit=True)
+    d2 = root / "twin_again"
+    shutil.copytree(d1, d2)  # the same case name in a second directory
+    evil = '<script>alert("x")</script>'
+    fit = json.loads((d1 / "fit_A.json").read_text())
+    fit["methods"][evil] = {**fit["methods"]["forward"], "message": f"<b>{evil}</b>"}
+    (d1 / "fit_A.json").write_text(json.dumps(fit))
+    cmp = json.loads((d1 / "compare.json").read_text())
+    cmp["rolls"]["dem"]["flow"]["middle"]["direction"] = evil
+    (d1 / "compare.json").write_text(json.dumps(cmp))
+    out = tmp_path / "rep"
+    p = run_cli("report", root, "--out", out)
+    assert p.returncode == 0, p.stderr
+    text = (out / "index.html").read_text()
+    assert "<script>" not in text and "<b><script" not in text
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt;" in text
+    assert (out / "fields_twin.png").exists() and (out / "fields_twin-2.png").exists()
+    ids = re.findall(r'id="(case-[^"]+)"', text)
+    assert ids == ["case-twin", "case-twin-2"]
