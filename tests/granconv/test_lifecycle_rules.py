@@ -191,7 +191,10 @@ def test_dem_late_bad_input_leaves_the_completed_run_untouched_and_log_appended(
     assert log.startswith("earlier attempt, killed\n") and "grains" in log, "dem.log appended, not erased"
     before = {k: v for k, v in tree(out).items() if k.split("/")[0] in ("case.toml", "particles.h5", "dem", "logs")}
     p = run_cli("dem", bad, "--out", out, "--quiet")
-    assert_one_line_error(p, "fill", "could be inserted")
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("granconv: error:")]
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert len(errors) == 1 and "fill" in errors[0] and "could be inserted" in errors[0], p.stderr
+    assert not list(out.glob("*.superseded-*")), "nothing set aside"
     after = {k: v for k, v in tree(out).items() if k.split("/")[0] in ("case.toml", "particles.h5", "dem", "logs")}
     assert after == before, "case.toml, particles.h5, dem/ and logs/ exactly as they were"
 
