@@ -171,7 +171,16 @@ def _check_writable_dir(d: Path) -> None:
     except OSError as e:
         raise InputError(f"output directory {d}: cannot create ({e.strerror})") from None
     if not os.access(d, os.W_OK):
-        raise InputError(f"output directory {d}: not writable")
+        raise InputError(f"output directory {d}: not writable ({why_not_writable(d)}); nothing was written")
+
+
+def why_not_writable(d: Path) -> str:
+    try:
+        if os.statvfs(d).f_flag & os.ST_RDONLY:
+            return "read-only file system"
+    except OSError:
+        pass
+    return "permission denied"
 
 
 def _fsync_file(path: Path) -> None:

@@ -35,7 +35,7 @@ from typing import Any, Callable, ClassVar, Iterator
 import h5py
 
 from granconv.artifacts import (AtomicBatch, artifact_kind, atomic_paths, check_kind, file_hash, json_text,
-                                provenance, set_aside, stored_hash, write_h5_record)
+                                provenance, set_aside, stored_hash, why_not_writable, write_h5_record)
 from granconv.errors import InputError
 
 
@@ -65,10 +65,12 @@ def role_kind(role: str) -> tuple[tuple[str, ...], str | None] | None:
 
 def _blocked_parent(p: Path) -> Path | None:
     """The nearest existing ancestor of `p` when it is not a directory (then nothing can be written)."""
-    for a in p.parents:
-        if a.exists():
-            return None if a.is_dir() else a
-    return None
+    a = _nearest_existing(p)
+    return None if a is None or a.is_dir() else a
+
+
+def _nearest_existing(p: Path) -> Path | None:
+    return next((a for a in Path(os.path.abspath(p)).parents if a.exists()), None)
 
 
 @dataclass
@@ -269,6 +271,9 @@ class Stage:
             if p.is_dir():
                 raise InputError(f"{p}: is a directory, not a {self.name} output; allowed: a file path "
                                  "(nothing was changed)")
+            where = _nearest_existing(p)
+            if where is not None and not os.access(where, os.W_OK):
+                raise InputError(f"{p}: {where} is not writable ({why_not_writable(where)}); nothing was changed")
             if not p.exists():
                 continue
             kind = artifact_kind(p)
