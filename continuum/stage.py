@@ -10,24 +10,13 @@ The lifecycle (`granconv.stage`) hashes, skips, sets aside and writes atomically
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-from granconv.case import case_config, load_case, validate
 from granconv.errors import InputError
 from granconv.fields import xdmf_text
-from granconv.stage import Inputs, Stage, Writer
+from granconv.stage import Inputs, Stage, Writer, case_argument
 
 from continuum.api import SOLVER_VERSION, resolution_grid, run_options, solve_case
-
-
-def load_case_arg(case) -> dict:
-    """A case given as a file path or as a (raw or validated) dict → the validated case."""
-    if isinstance(case, (str, os.PathLike)):
-        return load_case(case)
-    if isinstance(case, dict):
-        return validate(case_config(case), source="case")
-    raise InputError(f"case = {case!r} is invalid; allowed: a case file path or a case dict")
 
 
 def convergence_line(cv: dict) -> str:
@@ -64,7 +53,7 @@ class SolveStage(Stage):
     def declare(self) -> Inputs:
         from continuum.fitted import case_at_fit
 
-        case = load_case_arg(self.case_source)
+        case = case_argument(self.case_source)
         fitted, self.source = {}, {"parameter_source": "case"}
         if self.fit:
             case, fitted, self.source = case_at_fit(case, self.fit, self.model)

@@ -20,10 +20,10 @@ from pathlib import Path
 
 from granconv import code_version
 from granconv.artifacts import append_text, canonical_json, write_json_atomic
-from granconv.case import case_config, load_case, units_of, validate
+from granconv.case import case_config, units_of
 from granconv.case_toml import case_toml
 from granconv.errors import InputError
-from granconv.stage import Inputs, Stage, Writer
+from granconv.stage import Inputs, Stage, Writer, case_argument
 
 from dem_cases import generate as gen
 from dem_cases.dumpread import truncate_from_step
@@ -64,14 +64,6 @@ def restart_name(step: int) -> str:
     return f"restart.{step}.bin"
 
 
-def _load(case) -> dict:
-    if isinstance(case, (str, os.PathLike)):
-        return load_case(case)
-    if isinstance(case, dict):
-        return validate(case_config(case), source="case")
-    raise InputError(f"dem: case = {case!r} is invalid; allowed: a case file path or a case dict")
-
-
 class DemStage(Stage):
     """LIGGGHTS on one case; `np` (MPI ranks) and `keep_dumps` change how, not what: not hashed."""
 
@@ -100,7 +92,7 @@ class DemStage(Stage):
         if self.out.exists() and not self.out.is_dir():
             raise InputError(f"dem: --out {self.out} exists and is not a directory; allowed: a case directory "
                              "(new or made by granconv)")
-        self.case = _load(self.case_source)
+        self.case = case_argument(self.case_source)
         self.plan = plan(self.case)
         if self.case["run"]["euler_check"] and self.plan.frame != "box":
             raise InputError(f"run.euler_check = true needs run.frame = \"box\" (got {self.plan.frame!r}): "

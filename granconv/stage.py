@@ -63,6 +63,17 @@ def role_kind(role: str) -> tuple[tuple[str, ...], str | None] | None:
     return None if stages is None else (stages, model or None)
 
 
+def case_argument(case) -> dict:
+    """A stage's case given as a file path or as a (raw or validated) dict → the validated case."""
+    from granconv.case import case_config, load_case, validate
+
+    if isinstance(case, (str, os.PathLike)):
+        return load_case(case)
+    if isinstance(case, dict):
+        return validate(case_config(case), source="case")
+    raise InputError(f"case = {case!r} is invalid; allowed: a case file path or a case dict")
+
+
 def _blocked_parent(p: Path) -> Path | None:
     """The nearest existing ancestor of `p` when it is not a directory (then nothing can be written)."""
     a = _nearest_existing(p)

@@ -81,9 +81,9 @@ class StabilityStage(Stage):
     def declare(self) -> Inputs:
         from continuum.floquet.base_state import Column, check_grid
         from continuum.models import declaration
-        from continuum.stage import load_case_arg
+        from granconv.stage import case_argument
 
-        case = None if self.case_source is None else load_case_arg(self.case_source)
+        case = None if self.case_source is None else case_argument(self.case_source)
         p = self.params = stability_params(case, self.overrides)
         self.gammas = [p["gamma"]]
         if self.gamma_scan:

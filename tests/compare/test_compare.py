@@ -9,20 +9,15 @@ from compare.comparison.field_errors import field_errors
 from granconv.fields import read_fields
 
 from tests.helpers.cli import assert_one_line_error, run_cli
-from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
+from tests.helpers.synthetic_fields import (continuum_grid, roll_run_dir, small_case, write_case_toml,
+                                           write_roll_bed)
 
 
 @pytest.fixture
 def run_dir(tmp_path):
     case = small_case()
-    d = tmp_path / "case1"
-    d.mkdir()
-    write_case_toml(d / "case.toml", case)
-    g = continuum_grid(case)
-    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
-    write_roll_bed(d / "solution_A.h5", case, g, stage="solve", seed=2)             # same rolls, no noise
-    write_roll_bed(d / "solution_B.h5", case, g, stage="solve", seed=3, n_rolls=4)  # four rolls instead of two
-    return d, case
+    # A: the DEM's two rolls without its noise; B: four rolls instead of two
+    return roll_run_dir(tmp_path / "case1", case), case
 
 
 def test_compare_verdicts_and_outputs(run_dir):

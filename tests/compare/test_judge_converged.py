@@ -8,7 +8,7 @@ from compare.comparison.field_errors import field_errors
 from compare.comparison.rolls import find_rolls
 from granconv.fields import Grid, read_fields, stream_function
 
-from tests.helpers.synthetic_fields import (continuum_grid, roll_pair, small_case, write_case_toml, write_fields,
+from tests.helpers.synthetic_fields import (continuum_grid, roll_pair, roll_run_dir, small_case, write_fields,
                                            write_roll_bed)
 
 
@@ -54,13 +54,7 @@ def test_the_partner_of_a_visible_pair_is_reported_or_explained(tmp_path):
 
 def test_compare_refuses_to_judge_a_solution_that_met_no_criterion(tmp_path):
     case = small_case()
-    d = tmp_path / "case1"
-    d.mkdir()
-    write_case_toml(d / "case.toml", case)
-    g = continuum_grid(case)
-    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
-    write_roll_bed(d / "solution_A.h5", case, g, stage="solve", seed=2)        # the DEM's rolls exactly
-    write_roll_bed(d / "solution_B.h5", case, g, stage="solve", seed=3)        # also the DEM's rolls ...
+    d = roll_run_dir(tmp_path / "case1", case, solutions=(("A", 2, 2), ("B", 3, 2)))  # both: the DEM's rolls ...
     _set_attrs(d / "solution_A.h5", convergence="periodic", converged=1, periods=12, convergence_residual=1e-8)
     _set_attrs(d / "solution_B.h5", convergence="none", converged=0, periods=400)   # ... but not converged
     res = compare_run(d, quiet=True)

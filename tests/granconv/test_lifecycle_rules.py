@@ -9,13 +9,11 @@ from pathlib import Path
 import h5py
 import pytest
 
-from granconv.artifacts import atomic_h5
-from granconv.case import case_config, load_case
 from granconv.errors import InputError
 
-from tests.helpers.cli import EXAMPLES, assert_one_line_error, run_cli
-from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
-from tests.helpers.toy_stage import Toy
+from tests.helpers.cli import assert_one_line_error, run_cli
+from tests.helpers.synthetic_fields import roll_run_dir, small_case
+from tests.helpers.toy_stage import Toy, dem_artifact
 
 
 def tree(d: Path) -> dict:
@@ -26,16 +24,7 @@ def tree(d: Path) -> dict:
 @pytest.fixture
 def run_dir(tmp_path):
     """A compared run directory: case.toml, fields.h5, solution_A/B.h5 recording their model, compare.json."""
-    case = small_case()
-    d = tmp_path / "run"
-    d.mkdir()
-    write_case_toml(d / "case.toml", case)
-    g = continuum_grid(case)
-    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
-    for m, seed, n in (("A", 2, 2), ("B", 3, 4)):
-        write_roll_bed(d / f"solution_{m}.h5", case, g, stage="solve", seed=seed, n_rolls=n)
-        with h5py.File(d / f"solution_{m}.h5", "r+") as f:
-            f.attrs["model"] = m  # as the solve stage records it
+    d = roll_run_dir(tmp_path / "run", small_case(), model_attr=True)
     p = run_cli("compare", d)
     assert p.returncode == 0, p.stderr
     return d
@@ -77,10 +66,7 @@ def test_fit_refuses_a_fit_file_as_fields(run_dir, tmp_path):
 # ---- item 6: set aside only what is recognisably the same kind of artifact ------------------
 @pytest.fixture
 def upstream(tmp_path):
-    p = tmp_path / "up" / "particles.h5"
-    with atomic_h5(p, input_hash="1" * 64, case=case_config(load_case(EXAMPLES / "default.toml")), stage="dem") as f:
-        f["x"] = [1.0]
-    return p
+    return dem_artifact(tmp_path / "up" / "particles.h5")
 
 
 @pytest.mark.parametrize("what", ["directory", "unrelated file", "other stage", "file as parent"])

@@ -12,19 +12,16 @@ from pathlib import Path
 import h5py
 import pytest
 
-from granconv.artifacts import PROVENANCE_KEYS, atomic_h5, config_hash, read_record
+from granconv.artifacts import PROVENANCE_KEYS, config_hash, read_record
 from granconv.case import case_config, load_case
 
 from tests.helpers.cli import EXAMPLES, ROOT, run_cli
-from tests.helpers.toy_stage import Toy
+from tests.helpers.toy_stage import Toy, dem_artifact
 
 
 @pytest.fixture
 def upstream(tmp_path):
-    p = tmp_path / "up" / "particles.h5"
-    with atomic_h5(p, input_hash="1" * 64, case=case_config(load_case(EXAMPLES / "default.toml")), stage="dem") as f:
-        f["x"] = [1.0]
-    return p
+    return dem_artifact(tmp_path / "up" / "particles.h5")
 
 
 def snapshot(d: Path) -> dict:
@@ -102,7 +99,7 @@ KILLED = """
 import sys
 sys.path.insert(0, {root!r})
 from pathlib import Path
-from tests.helpers.toy_stage import Toy
+from tests.helpers.toy_stage import Toy, dem_artifact
 Toy(Path({up!r}), Path({out!r}), scale=float(sys.argv[1]), pause=float(sys.argv[2])).run()
 """
 

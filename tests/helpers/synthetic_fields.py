@@ -1,6 +1,8 @@
 """Synthetic field files in the shared layout, for the compare/fit/rolls/report tests (no tests here)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from granconv.artifacts import atomic_h5, config_hash
@@ -106,3 +108,20 @@ def twin_case(n=10, cycles=4, gamma=1.2, **over):
     for k, v in over.items():
         sec[k] = {**sec[k], **v}
     return small_case(**sec)
+
+
+def roll_run_dir(d: Path, case, solutions=(("A", 2, 2), ("B", 3, 4)), model_attr: bool = False) -> Path:
+    """A run directory for compare: case.toml, fields.h5 (two rolls with DEM noise) and one
+    solution_<M>.h5 per (model, seed, rolls); `model_attr` records the model as the solve stage does."""
+    import h5py
+
+    d.mkdir(parents=True, exist_ok=True)
+    write_case_toml(d / "case.toml", case)
+    g = continuum_grid(case)
+    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
+    for m, seed, n in solutions:
+        write_roll_bed(d / f"solution_{m}.h5", case, g, stage="solve", seed=seed, n_rolls=n)
+        if model_attr:
+            with h5py.File(d / f"solution_{m}.h5", "r+") as f:
+                f.attrs["model"] = m
+    return d

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from granconv.case import load_case
+from granconv.artifacts import atomic_h5
+from granconv.case import case_config, load_case
 from granconv.stage import Inputs, Stage
 
 from tests.helpers.cli import EXAMPLES
@@ -46,3 +47,10 @@ class Toy(Stage):
                 time.sleep(self.pause)
                 if self.fail == "write" and i == 1:
                     raise RuntimeError("write failed")
+
+
+def dem_artifact(path: Path) -> Path:
+    """A tiny particles.h5 as the dem stage would record it (the toy stage's upstream)."""
+    with atomic_h5(path, input_hash="1" * 64, case=case_config(load_case(EXAMPLES / "default.toml")), stage="dem") as f:
+        f["x"] = [1.0]
+    return path
