@@ -91,7 +91,7 @@ def test_bad_input_one_line(run_dir, what):
         before["solution_A.h5"] = (d / "solution_A.h5").stat().st_mtime_ns
         assert_one_line_error(run_cli("compare", d), "solution A", "different case", "drive.gamma")
     else:
-        assert_one_line_error(run_cli("compare", d, "--models", "A,C"), "--models")
+        assert_one_line_error(run_cli("compare", d, "--models", "A,Q"), "--models")
     after = {p.name: p.stat().st_mtime_ns for p in d.iterdir()}
     assert after == before  # nothing written, nothing overwritten
 
