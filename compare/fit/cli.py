@@ -4,6 +4,7 @@ Arguments only; the stage is `compare.fit.stage.FitStage` (Python: `compare.fit.
 """
 from __future__ import annotations
 
+from granconv.progress import add_flag
 from granconv.schema import MAX_CELLS, flag
 
 from continuum.models import model_names
@@ -33,7 +34,7 @@ def add_arguments(p) -> None:
     p.add_argument("--max-solves", type=flag("--max-solves", int, 1, 100_000), default=40, help="forward fit: budget of least-squares evaluations")
     p.add_argument("--boot", type=flag("--boot", int, 0, 1_000_000), default=N_BOOT, help="bootstrap resamples (phase bins)")
     p.add_argument("--force", action="store_true", help="refit even if the output is up to date")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_flag(p)
 
 
 def stage_from_args(args):
@@ -45,5 +46,5 @@ def stage_from_args(args):
 
 
 def main(args) -> int:
-    stage_from_args(args).run(force=args.force, progress=False if args.quiet else None)
+    stage_from_args(args).run(force=args.force, progress=False if args.no_progress else None)
     return 0
