@@ -267,7 +267,7 @@ def _options(path, data: dict, stages: tuple) -> dict:
 # stage → its `granconv` subcommand; options naming these destinations are refused: the sweep alone
 # decides where every stage reads and writes (an option --out=.. once wrote the report outside the sweep)
 CLI_OF = {"dem": "dem", "cg": "cg", "fit_A": "fit", "fit_B": "fit", "solve_A": "solve", "solve_B": "solve",
-          "stability_A": "stability", "compare": "compare", "report": "report"}
+          "solve_C": "solve", "stability_A": "stability", "compare": "compare", "report": "report"}
 LOCATION_DESTS = {"out", "case", "fit", "status", "docs", "input_hash"}
 _NUMBER = re.compile(r"-?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 

@@ -155,7 +155,7 @@ SWEEP_CASES = {
     "overfull_box": ('[set]\n"fill.layers" = 2000\n"box.height_mm" = 30.0\n', ("mean solid fraction",)),
     "options_shell_word": ('[options]\ncg = ["--nx", "8; rm -rf /"]\n', ("options.cg", "single words")),
     "options_path_word": ('[options]\ndem = ["--out", "/etc"]\n', ("options.dem",)),
-    "options_unknown_stage": ('[options]\nsolve_C = ["--nx", "8"]\n', ("options.solve_C", "unknown stage")),
+    "options_unknown_stage": ('[options]\nsolve_Q = ["--nx", "8"]\n', ("options.solve_Q", "unknown stage")),
     "sweep_name_dotdot": ('name = "../evil"\n', ("name", "'../evil'")),
     "sweep_name_absolute": ('name = "/tmp/evil"\n', ("name", "'/tmp/evil'")),
     "evaluated_string": ('[axes]\n"drive.gamma" = ["__import__(\'os\').system(\'touch EVALUATED\')"]\n', ("drive.gamma",)),
@@ -451,7 +451,7 @@ def test_solve_bad_gamma(sb, model):
 
 
 def test_solve_unknown_model(sb):
-    sb.check(["solve", "C", DEFAULT, "--out", sb.run], "'C'", allowed=sb.run)
+    sb.check(["solve", "Q", DEFAULT, "--out", sb.run], "'Q'", allowed=sb.run)
 
 
 def test_solve_grid_zero(sb):
