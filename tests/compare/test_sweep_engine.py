@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from tests.helpers.cli import ROOT, run_cli
-from tests.helpers.sweep import tagged_pids
+from tests.helpers.sweep import h5_numbers, tagged_pids
 
 STANDIN = r'''
 """Stand-in for `granconv STAGE ...`: the stage contract, cheap and deterministic."""
@@ -174,15 +174,6 @@ def write_sweep(d: Path, extra: str = "", stages: str = STAGES) -> Path:
 
 def sweep_cmd(sweep: Path, out: Path, workers: int = 2):
     return [sys.executable, "-m", "granconv.cli", "sweep", str(sweep), "--out", str(out), "--workers", str(workers)]
-
-
-def h5_numbers(p: Path) -> dict:
-    """Every dataset and the input hash: what 'identical results' means for an HDF5 artifact."""
-    out = {}
-    with h5py.File(p, "r") as f:
-        out["input_hash"] = f.attrs["input_hash"]
-        f.visititems(lambda n, o: out.__setitem__(n, o[()].tobytes()) if isinstance(o, h5py.Dataset) else None)
-    return out
 
 
 def results(out: Path) -> dict:

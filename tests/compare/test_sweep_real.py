@@ -21,7 +21,7 @@ import h5py
 import pytest
 
 from tests.helpers.cli import ROOT, run_cli
-from tests.helpers.sweep import tagged_pids
+from tests.helpers.sweep import h5_numbers, tagged_pids
 
 TINY = """
 name = "tiny"
@@ -62,14 +62,6 @@ def frozen_code(tmp_path):
         if (ROOT / pkg).is_dir():
             shutil.copytree(ROOT / pkg, snap / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     return {"PYTHONPATH": str(snap)}
-
-
-def h5_numbers(p: Path) -> dict:
-    out = {}
-    with h5py.File(p, "r") as f:
-        out["input_hash"] = f.attrs["input_hash"]
-        f.visititems(lambda n, o: out.__setitem__(n, o[()].tobytes()) if isinstance(o, h5py.Dataset) else None)
-    return out
 
 
 def json_numbers(p: Path):
