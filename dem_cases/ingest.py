@@ -111,7 +111,7 @@ def ingest(f, dem_dir: Path, p: RunPlan, units: Units, record_contacts: bool, du
         raise InputError(f"dump {dump}: steps {want[~seen][:3].tolist()} missing (run incomplete?)")
     g = f[f"particles/{PARTICLE_GROUP}"]
     g.create_dataset("id", data=ids)
-    g.create_dataset("radius", data=rad / L).attrs["unit"] = f"{L:.6g} m"
+    g.create_dataset("radius", data=rad / L).attrs["unit"] = f"{L:.17g} m"
     if record_contacts:
         parts = {"id": ids, "position": pos_ds, "box_edges": edges}
         _write_contacts(f, _contacts(dem_dir, p, units, want, parts, pair_name, wall_name), arr)
@@ -242,14 +242,14 @@ def _write_layout(f, arr: dict, N: int, creator_version: str, units: Units):
     clock = {"step": pos.create_dataset("step", data=arr["step"]), "time": pos.create_dataset("time", data=arr["time"])}
     out = [pos.create_dataset("value", shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION)]
     out.append(_series(g, "velocity", clock, shape=(F, N, 3), dtype="f8", chunks=(1, N, 3), **FRAME_COMPRESSION))
-    for d, si in ((out[0], f"{L:.6g} m"), (out[1], f"{L / T:.6g} m s-1"), (clock["time"], f"{T:.6g} s")):
+    for d, si in ((out[0], f"{L:.17g} m"), (out[1], f"{L / T:.17g} m s-1"), (clock["time"], f"{T:.17g} s")):
         d.attrs["paper_unit_si"] = si
     box = g.create_group("box")
     box.attrs["dimension"] = np.int32(3)
     box.attrs["boundary"] = np.array([b"none", b"none", b"none"])  # fixed-length strings
     # edges as a time series (F, 3), every row [W, gap, H]: MDAnalysis reads box/edges/value per frame
     _series(box, "edges", clock, np.tile(arr["box_edges"], (F, 1)))
-    for name, unit in (("phase", "rad"), ("cycle", None), ("plate_z", f"{L:.6g} m")):
+    for name, unit in (("phase", "rad"), ("cycle", None), ("plate_z", f"{L:.17g} m")):
         v = _series(f.require_group("observables"), name, clock, arr[name])
         if unit:
             v.attrs["unit"] = unit

@@ -144,7 +144,7 @@ class SIScale:
         if a == b == 0:
             return "rad" if kind == "angle" else "1"
         powers = [f"{u}{'' if p == 1 else p}" for u, p in (("m", a), ("s", b)) if p]
-        return f"{self.length_m ** a * self.time_s ** b:.6g} " + " ".join(powers)
+        return f"{self.length_m ** a * self.time_s ** b:.17g} " + " ".join(powers)
 
 
 def si_scale(f: h5py.File) -> SIScale | None:

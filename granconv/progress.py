@@ -69,11 +69,12 @@ class PlainProgress:
             print(s, file=file or self.file, end=end, flush=True)
 
     def close(self) -> None:
-        """A last line when the work is complete or lines were already due; a stage that stops early
-        on bad input keeps its one error line."""
+        """A last line when lines were already due or the work took longer than one interval; a short
+        stage that stops on bad input (early, or after its last frame: a check of the result) keeps
+        its one error line."""
         if not self.closed:
             self.closed = True
-            if self.n and (self.lines or (self.total and self.n >= self.total)):
+            if self.n and (self.lines or time.monotonic() - self.t0 >= self.every_s):
                 self._line()
 
     def __enter__(self):

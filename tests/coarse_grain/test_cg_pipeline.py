@@ -174,7 +174,7 @@ def test_bad_missing_and_corrupt(tmp_path, small_particles):
 
 
 def test_bad_width(tmp_path, small_particles):
-    assert_one_line_error(_bad(tmp_path, small_particles, "--width-d", "0"), "--width-d", "> 0")
+    assert_one_line_error(_bad(tmp_path, small_particles, "--width-d", "0"), "--width-d", "(0, 50]")
     assert_one_line_error(_bad(tmp_path, small_particles, "--width-d", "-1"), "--width-d")
     assert_one_line_error(_bad(tmp_path, small_particles, "--width-d", "15"), "--width-d", "larger than")
     assert_one_line_error(_bad(tmp_path, small_particles, "--width-d", "nan"), "--width-d")

@@ -37,6 +37,14 @@ def test_an_early_stop_adds_no_line():
     assert log.getvalue() == ""
 
 
+def test_a_short_complete_run_adds_no_line():
+    log = io.StringIO()
+    bar = progress_bar(total=4, desc="cg frames", unit="frame", file=log)
+    bar.update(4)
+    bar.close()  # a check of the result may still fail: its error line stays the only line
+    assert log.getvalue() == ""
+
+
 def test_bar_on_a_terminal_and_nothing_when_off():
     from tqdm import tqdm
 
