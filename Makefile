@@ -31,8 +31,10 @@ run:
 	@echo "--- verdicts (parameters, grid, convergence, flags): $(RUNDIR)/report/summary.txt"
 	@cat $(RUNDIR)/report/summary.txt
 
+# two workers (pytest-xdist): most tests wait on subprocesses (LIGGGHTS, stage CLIs); measured on this
+# 2-core machine, the default suite takes about half the serial wall time
 test:
-	$(PYTEST) -m "not slow and not bench" -q
+	$(PYTEST) -m "not slow and not bench" -q -n 2
 
 validate:
 	$(PYTEST) -m "slow" -q

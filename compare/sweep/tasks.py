@@ -323,8 +323,9 @@ def run_stage(spec: dict, *upstream: dict) -> dict:
     query = Query(argv, cdir, outputs, env)
     try:
         h = query.input_hash()
-    except InputError as e:
-        return {**res, "status": "failed", "reason": f"granconv: error: {e}"}
+    except InputError as e:  # asked through another program's CLI, which may lack the stage
+        status = "unavailable" if UNAVAILABLE_MARK in str(e) else "failed"
+        return {**res, "status": status, "reason": f"granconv: error: {e}"}
     if h is not None and query.up_to_date(h):
         return {**res, "status": "up-to-date"}
     for o in query.outputs:  # temp files left by a killed writer (never read by anyone)

@@ -8,6 +8,8 @@ declaration into a temporary directory, makes it discoverable with GRANCONV_MODE
 import json
 import shutil
 
+import h5py
+
 import pytest
 
 from tests.helpers.cli import assert_one_line_error, run_cli
@@ -102,7 +104,9 @@ def model_p_run(tmp_path_factory):
     (d / "case.toml").write_text(case_toml(10.0, 0.5, 1.0))
     p = run_cli("solve", "P", d / "case.toml", "--out", d, env=env)
     assert p.returncode == 0, p.stderr
-    shutil.copy(d / "solution_P.h5", d / "fields.h5")  # the twin: the solver's own fields as data
+    shutil.copy(d / "solution_P.h5", d / "fields.h5")  # the twin: the solver's own fields as data,
+    with h5py.File(d / "fields.h5", "r+") as f:           # stamped as data (compare refuses a solution
+        f.attrs["stage"] = "cg"                           # given as fields)
     (root / "prior.toml").write_text(case_toml(7.0, 0.5, 1.6))  # the fits start away from the truth
     return root, d, env
 

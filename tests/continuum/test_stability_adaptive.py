@@ -83,7 +83,7 @@ def test_level_crossing_search_with_tracking_matches_the_scan_at_the_result():
 
 
 def test_cli_writes_the_refined_samples_and_rejects_a_bad_q_tol(tmp_path):
-    assert_one_line_error(run_cli("stability", "A", "--q-tol", "0"), "--q-tol", "0 < q-tol < 1")
+    assert_one_line_error(run_cli("stability", "A", "--q-tol", "0"), "--q-tol", "(0, 1]")
     p = run_cli("stability", "A", "--R", "2", "--nz", "60", "--gamma", "1.2", "--qmin", "0.25", "--qmax", "0.4",
                 "--nq", "3", "--out", tmp_path)
     assert p.returncode == 0, p.stderr
