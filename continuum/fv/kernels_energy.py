@@ -32,24 +32,9 @@ import numba
 import numpy as np
 
 from continuum.fv.jit import kernel_eos, tolerant_cache
+from continuum.fv.kernels_numba import ghost_rho, mc  # the mass-momentum kernels' limiter and wall ghost
 
 _OPTS = dict(cache=True, error_model="numpy")
-
-
-@numba.njit(inline="always")
-def mc(dm, dp):
-    if dm * dp <= 0.0:
-        return 0.0
-    s = 0.5 * (dm + dp)
-    if dm > 0.0:
-        return min(s, 2.0 * dm, 2.0 * dp)
-    return max(s, 2.0 * dm, 2.0 * dp)
-
-
-@numba.njit(inline="always")
-def ghost_lin(q0, q1, qmax):
-    """Linear extrapolation 2q0 − q1 clipped to [q0/2, (q0 + qmax)/2] (stays positive, below qmax)."""
-    return min(max(2.0 * q0 - q1, 0.5 * q0), 0.5 * (q0 + qmax))
 
 
 @numba.njit(**_OPTS)
@@ -72,17 +57,17 @@ def padded_primitives(eos, transport, U, p, rmax, periodic, Q):
                 Q[v, k, 0] = Q[v, k, nx]
                 Q[v, k, nx + 1] = Q[v, k, 1]
         else:
-            Q[0, k, 0] = ghost_lin(Q[0, k, 1], Q[0, k, 2], rmax)
-            Q[0, k, nx + 1] = ghost_lin(Q[0, k, nx], Q[0, k, nx - 1], rmax)
-            Q[3, k, 0] = ghost_lin(Q[3, k, 1], Q[3, k, 2], math.inf)
-            Q[3, k, nx + 1] = ghost_lin(Q[3, k, nx], Q[3, k, nx - 1], math.inf)
+            Q[0, k, 0] = ghost_rho(Q[0, k, 1], Q[0, k, 2], rmax)
+            Q[0, k, nx + 1] = ghost_rho(Q[0, k, nx], Q[0, k, nx - 1], rmax)
+            Q[3, k, 0] = ghost_rho(Q[3, k, 1], Q[3, k, 2], math.inf)
+            Q[3, k, nx + 1] = ghost_rho(Q[3, k, nx], Q[3, k, nx - 1], math.inf)
             for v in (1, 2):
                 Q[v, k, 0] = -Q[v, k, 1]
                 Q[v, k, nx + 1] = -Q[v, k, nx]
     for i in range(nx + 2):  # z-ghost rows (odd velocities also at the corners)
         for kg, k0, k1 in ((0, 1, 2), (nz + 1, nz, nz - 1)):
-            Q[0, kg, i] = ghost_lin(Q[0, k0, i], Q[0, k1, i], rmax)
-            Q[3, kg, i] = ghost_lin(Q[3, k0, i], Q[3, k1, i], math.inf)
+            Q[0, kg, i] = ghost_rho(Q[0, k0, i], Q[0, k1, i], rmax)
+            Q[3, kg, i] = ghost_rho(Q[3, k0, i], Q[3, k1, i], math.inf)
             Q[1, kg, i] = -Q[1, k0, i]
             Q[2, kg, i] = -Q[2, k0, i]
     for k in range(nz + 2):
