@@ -20,18 +20,12 @@ import numpy as np
 import pytest
 
 from tests.helpers.cli import ROOT, run_cli
+from tests.helpers.dem import ISSUE14_CASE
 
 pytestmark = pytest.mark.skipif(shutil.which("liggghts") is None, reason="LIGGGHTS not installed")
 
 # the issue's case (284 grains, 6 cycles: 7 segments) and a smaller one for the default suite (4 segments)
-ISSUE_CASE = """name = "tiny"
-drive = {gamma = 3.0, frequency_hz = 25.0}
-box = {width_mm = 20.0, height_mm = 30.0, gap_mm = 1.2}
-fill = {layers = 14}
-run = {settle_time_s = 0.1, cycles = 6, transient_cycles = 1, phases_per_cycle = 8, seed = 1}
-cg = {nx = 10, nz = 15}
-continuum = {T = 10.0, R = 0.5, nx = 28, nz = 40, cycles = 2, average_cycles = 1}
-"""
+ISSUE_CASE = ISSUE14_CASE
 SMALL_CASE = ISSUE_CASE.replace("layers = 14", "layers = 6").replace("cycles = 6,", "cycles = 3,") \
     .replace("settle_time_s = 0.1", "settle_time_s = 0.02")
 IGNORED_ATTRS = {"code_version", "dem_wall_time_s"}  # wall time, and the code's own version string

@@ -23,15 +23,9 @@ from granconv.case import load_case
 
 from tests.granconv.test_bad_inputs import DEFAULT, Sandbox, _fields, _run_dir, snapshot
 from tests.helpers.cli import ROOT, run_cli
+from tests.helpers.dem import ISSUE14_CASE
 
-TINY = """name = "tiny"
-drive = {gamma = 3.0, frequency_hz = 25.0}
-box = {width_mm = 20.0, height_mm = 30.0, gap_mm = 1.2}
-fill = {layers = 14}
-run = {settle_time_s = 0.1, cycles = 6, transient_cycles = 1, phases_per_cycle = 8, seed = 1}
-cg = {nx = 10, nz = 15}
-continuum = {T = 10.0, R = 0.5, nx = 28, nz = 40, cycles = 2, average_cycles = 1}
-"""
+TINY = ISSUE14_CASE
 
 
 class PatientSandbox(Sandbox):
