@@ -57,6 +57,15 @@ def _json_attr(attrs, key, default):
         return default
 
 
+def _stationary_text(v) -> str:
+    """The stationary residual, or why there is none (too few periods for the batch-means window)."""
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "not tested"
+    return fmt(v, 2) if np.isfinite(v) else "untestable: too few periods"
+
+
 def _value_err(v, e) -> str:
     return f"{fmt(v, 3)} ± {fmt(e, 2)}" if e is not None else fmt(v, 3)
 
@@ -89,7 +98,8 @@ def solution_info(sol, model: str) -> dict:
                     f"{', tolerance ' + fmt(a.get('convergence_tol'), 2) if 'convergence_tol' in a else ''})"
     else:
         conv_text = f"neither periodic nor stationary within {a.get('periods', '?')} periods " \
-                    f"(residual {fmt(a.get('convergence_residual'), 2)})"
+                    f"(periodic residual {fmt(a.get('periodic_residual'), 2)}, " \
+                    f"stationary {_stationary_text(a.get('stationary_residual'))})"
         flags.append("not converged")
         details.append("not converged: its rolls are not evidence")
     return {"model": model, "label": plots.SOURCE_LABEL.get(model, model), "source": source,
