@@ -16,6 +16,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,18 +52,32 @@ def mpi_env(np_: int) -> dict:
     return {**os.environ, **MPI_LOOPBACK, **(MPI_SINGLETON if np_ <= 1 else {})}
 
 
+NO_NAMESPACE_WARNING = ("granconv dem: warning: {why}: mpirun's bootstrap listener will listen on all network "
+                        "interfaces while LIGGGHTS runs; to avoid it run with --np 1 (no listener at all), or as root "
+                        "or with unprivileged user namespaces allowed (sysctl kernel.unprivileged_userns_clone=1)")
+_warned_no_namespace = False
+
+
 def _private_network() -> list[str]:
     """A command prefix running mpirun in its own network namespace with only loopback up, where
     Open MPI's bootstrap listeners (which bind every address of the host) are unreachable from outside;
-    [] when this host cannot make one."""
+    [] when this host cannot make one (warned once per process: one line naming how to avoid it)."""
     unshare, ip = shutil.which("unshare"), shutil.which("ip")
     if not unshare or not ip:
-        return []
+        return _no_namespace(f"no private network namespace ({'unshare' if not unshare else 'ip'} not found)")
     flags = ["--net"] if os.geteuid() == 0 else ["--net", "--map-root-user"]
     probe = subprocess.run([unshare, *flags, ip, "link", "set", "lo", "up"], capture_output=True)
     if probe.returncode:
-        return []
+        return _no_namespace(f"no private network namespace (`unshare {' '.join(flags)}` refused)")
     return [unshare, *flags, "sh", "-c", f'{ip} link set lo up && exec "$@"', "sh"]
+
+
+def _no_namespace(why: str) -> list[str]:
+    global _warned_no_namespace
+    if not _warned_no_namespace:
+        _warned_no_namespace = True
+        print(NO_NAMESPACE_WARNING.format(why=why), file=sys.stderr, flush=True)
+    return []
 
 
 def command(exe: str, deck: str, log: str, np_: int) -> list[str]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import importlib.util
 import os
 import re
 import shutil
@@ -39,6 +40,7 @@ DUMP_BYTES_PER_GRAIN_FRAME = 120   # `dump custom` text line: id type x y z vx v
 H5_BYTES_PER_GRAIN_FRAME = 56      # particles.h5: position + velocity float64, id
 # the long chain first: DEM → CG → fits feed compare; the solves and stability stand alone
 PRIORITY = {"dem": 50, "cg": 40, "seeds": 35, "fit": 30, "solve": 20, "stability": 15, "compare": 10}
+SLURM_MISSING = "--scheduler slurm needs dask-jobqueue: pip install 'granconv[slurm]'"
 ADDRESS_RE = re.compile(r"(tcp|tls|ucx|inproc)://[A-Za-z0-9_.\-\[\]:]+|[A-Za-z0-9_.\-]+:\d+")  # .fullmatch
 
 
@@ -192,12 +194,14 @@ def open_client(scheduler: str, workers: int | None, sweep: Sweep, out: Path, se
         try:
             from dask_jobqueue import SLURMCluster
         except ImportError:
-            raise InputError("--scheduler slurm needs dask-jobqueue: pip install 'granconv[slurm]'") from None
+            raise InputError(SLURM_MISSING) from None
         kw = {k: v for k, v in sweep.slurm.items() if k != "jobs"}
         kw.setdefault("cores", ranks)
         kw.setdefault("processes", 1)
         kw.setdefault("memory", "4GB")
         kw["worker_extra_args"] = [*kw.get("worker_extra_args", []), "--resources", f"MPI={ranks}"]
+        if security is not None:  # checked by scheduler_security: TLS, or plain TCP opted in
+            kw.update(security=security, protocol="tls://")
         try:
             cluster = SLURMCluster(**kw)
         except (TypeError, ValueError, OSError) as e:
@@ -243,30 +247,28 @@ def is_loopback(host: str) -> bool:
 def scheduler_security(scheduler: str, tls: dict | None = None, insecure: bool = False):
     """The dask Security for a scheduler address, or None for plain TCP on loopback (or opted in).
 
-    A non-loopback address must be tls:// with CA, certificate and key files (dask's TLS:
-    encrypted and mutually authenticated), or plain TCP only with `insecure` (warned). Checked
-    before anything is written.
+    A non-loopback address — and `slurm`, whose scheduler listens for the compute nodes — must use
+    TLS with CA, certificate and key files (dask's TLS: encrypted and mutually authenticated), or
+    plain TCP only with `insecure` (warned). Checked before anything is written.
     """
-    if scheduler in ("local", "slurm"):
+    if scheduler == "local":
         return None
-    if not ADDRESS_RE.fullmatch(scheduler):
+    if scheduler != "slurm" and not ADDRESS_RE.fullmatch(scheduler):
         raise InputError(f"--scheduler {scheduler!r} is invalid; allowed: local, slurm or a scheduler address tcp://HOST:PORT")
-    scheme, host = _address_host(scheduler)
+    if scheduler == "slurm" and importlib.util.find_spec("dask_jobqueue") is None:
+        raise InputError(SLURM_MISSING)
+    # SLURM: dask-jobqueue's scheduler listens on this host's network interface for the compute nodes
+    scheme, host = ("tls" if any((tls or {}).values()) else "tcp", "this host") if scheduler == "slurm" \
+        else _address_host(scheduler)
     tls = {k: v for k, v in (tls or {}).items() if v}
     if scheme == "tls":
-        missing = [f"--tls-{k.replace('_', '-')}" for k in ("ca_file", "cert", "key") if k not in tls]
-        if missing:
-            raise InputError(f"--scheduler {scheduler}: TLS needs {', '.join(missing)} (the CA, this client's "
-                             "certificate and its key); allowed: all three given, or a loopback tcp:// address")
-        for k, v in tls.items():
-            if not Path(v).is_file():
-                raise InputError(f"--tls-{k.replace('_', '-')} {v}: file not found")
-        from distributed.security import Security
-
-        return Security(tls_ca_file=tls["ca_file"], tls_client_cert=tls["cert"], tls_client_key=tls["key"],
-                        require_encryption=True)
+        return _tls_security(scheduler, tls)
     if scheme == "inproc" or is_loopback(host):
         return None
+    if not insecure and scheduler == "slurm":
+        raise InputError("--scheduler slurm: the scheduler listens on this host's network interface for the compute "
+                         "nodes and plain tcp:// is neither encrypted nor authenticated; allowed: --tls-ca-file, "
+                         "--tls-cert, --tls-key (scheduler, workers and client), or --insecure-scheduler to accept plain TCP")
     if not insecure:
         raise InputError(f"--scheduler {scheduler}: {host} is not a loopback address and {scheme}:// is neither "
                          "encrypted nor authenticated; allowed: tls://HOST:PORT with --tls-ca-file, --tls-cert, "
@@ -274,6 +276,24 @@ def scheduler_security(scheduler: str, tls: dict | None = None, insecure: bool =
     print(f"granconv sweep: warning: --insecure-scheduler: tasks and results go to {scheduler} over plain "
           f"{scheme}:// (unencrypted, unauthenticated)", file=sys.stderr, flush=True)
     return None
+
+
+def _tls_security(scheduler: str, tls: dict):
+    """dask's Security from the three files (all given and present): encrypted, mutually authenticated.
+    For slurm the same certificate serves the scheduler and the workers it starts."""
+    missing = [f"--tls-{k.replace('_', '-')}" for k in ("ca_file", "cert", "key") if k not in tls]
+    if missing:
+        raise InputError(f"--scheduler {scheduler}: TLS needs {', '.join(missing)} (the CA, this client's "
+                         "certificate and its key); allowed: all three given, or a loopback tcp:// address")
+    for k, v in tls.items():
+        if not Path(v).is_file():
+            raise InputError(f"--tls-{k.replace('_', '-')} {v}: file not found")
+    from distributed.security import Security
+
+    both = {"tls_scheduler_cert": tls["cert"], "tls_scheduler_key": tls["key"], "tls_worker_cert": tls["cert"],
+            "tls_worker_key": tls["key"]} if scheduler == "slurm" else {}
+    return Security(tls_ca_file=tls["ca_file"], tls_client_cert=tls["cert"], tls_client_key=tls["key"],
+                    require_encryption=True, **both)
 
 
 class Progress:

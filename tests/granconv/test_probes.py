@@ -126,6 +126,67 @@ def test_scheduler_tls_files_missing(sb):
               "--tls-cert", "c.pem", "--tls-key", "k.pem"], "ca.pem", "not found")
 
 
+def _fake_jobqueue(d: Path) -> dict:
+    """An importable dask_jobqueue (the real one is optional) whose SLURMCluster refuses to start:
+    the sweep gets as far as configuring a cluster and no further."""
+    (d / "dask_jobqueue").mkdir(parents=True)
+    (d / "dask_jobqueue" / "__init__.py").write_text(
+        "class SLURMCluster:\n    def __init__(self, **kw):\n        raise ValueError(f'fake, given {sorted(kw)}')\n")
+    return {"PYTHONPATH": os.pathsep.join([str(d), os.environ.get("PYTHONPATH", "")])}
+
+
+def test_scheduler_slurm_needs_tls_or_opt_in(sb, tmp_path):
+    """SLURM's scheduler listens on this host's interface for the compute nodes: the same rule as a
+    non-loopback tcp:// address, checked before anything is written."""
+    env = _fake_jobqueue(tmp_path / "fake")
+    tiny(sb)
+    p = sb.file("s.toml", 'base = "tiny.toml"\nstages = ["solve_A"]\n')
+    sb.check(["sweep", p, "--out", sb.run / "s", "--scheduler", "slurm"], "slurm", "--tls-ca-file",
+             "--insecure-scheduler", env=env)
+    assert not (sb.run / "s").exists()
+    sb.check(["sweep", p, "--out", sb.run / "s", "--scheduler", "slurm", "--tls-cert", "c.pem"], "TLS needs",
+             "--tls-ca-file", "--tls-key", env=env)
+    assert not (sb.run / "s").exists()
+
+
+def test_scheduler_slurm_tls_reaches_the_cluster(tmp_path, monkeypatch):
+    """With the three files, SLURMCluster gets dask's Security (scheduler, workers, client) over tls://;
+    with --insecure-scheduler it gets none, after one warning line."""
+    import importlib.machinery
+    import types
+
+    from compare.sweep import engine
+    from compare.sweep.file import load_sweep
+    from granconv.errors import InputError
+
+    given = []
+
+    class Fake:
+        def __init__(self, **kw):
+            given.append(kw)
+            raise ValueError("fake")
+
+    mod = types.ModuleType("dask_jobqueue")
+    mod.SLURMCluster, mod.__spec__ = Fake, importlib.machinery.ModuleSpec("dask_jobqueue", None)
+    monkeypatch.setitem(sys.modules, "dask_jobqueue", mod)
+    tls = {}
+    for k in ("ca_file", "cert", "key"):
+        tls[k] = str(tmp_path / f"{k}.pem")
+        Path(tls[k]).write_text("x")
+    (tmp_path / "tiny.toml").write_text(TINY)
+    (tmp_path / "s.toml").write_text('base = "tiny.toml"\nstages = ["solve_A"]\n')
+    sweep = load_sweep(tmp_path / "s.toml")
+    sec = engine.scheduler_security("slurm", tls)
+    assert sec.require_encryption and sec.tls_worker_cert == tls["cert"] and sec.tls_scheduler_key == tls["key"]
+    with pytest.raises(InputError, match="cannot configure SLURMCluster"):
+        engine.open_client("slurm", 1, sweep, tmp_path, sec)
+    assert given[-1]["security"] is sec and given[-1]["protocol"] == "tls://"
+    assert engine.scheduler_security("slurm", {}, insecure=True) is None
+    with pytest.raises(InputError):
+        engine.open_client("slurm", 1, sweep, tmp_path, None)
+    assert "security" not in given[-1] and "protocol" not in given[-1]
+
+
 # ---------------------------------------------------------------- flags with a range
 
 def test_solve_nz_upper_bound(sb):

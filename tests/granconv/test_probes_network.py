@@ -15,7 +15,7 @@ import pytest
 
 from tests.helpers.cli import ROOT
 
-pytestmark = pytest.mark.skipif(shutil.which("ss") is None, reason="ss (iproute2) not installed")
+needs_ss = pytest.mark.skipif(shutil.which("ss") is None, reason="ss (iproute2) not installed")
 
 CASE = """name = "net"
 drive = {gamma = 3.0, frequency_hz = 25.0}
@@ -67,6 +67,7 @@ def not_loopback(rows, pids) -> list:
     return bad
 
 
+@needs_ss
 @pytest.mark.skipif(shutil.which("liggghts") is None, reason="LIGGGHTS not installed")
 @pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_dem_listens_on_loopback_only(tmp_path, np_):
@@ -94,6 +95,7 @@ def test_dem_listens_on_loopback_only(tmp_path, np_):
     assert not bad, f"listening beyond loopback: {sorted(set(bad))}"
 
 
+@needs_ss
 def test_local_cluster_listens_on_loopback_only(tmp_path):
     from compare.sweep.engine import open_client
     from compare.sweep.file import load_sweep
@@ -110,3 +112,45 @@ def test_local_cluster_listens_on_loopback_only(tmp_path):
     finally:
         client.close()
         cluster.close()
+
+
+def _fake_bin(d: Path, unshare_rc: int) -> Path:
+    """unshare (exiting unshare_rc: 1 = the host refuses a network namespace), ip and mpirun stand-ins."""
+    d.mkdir()
+    for name, rc in (("unshare", unshare_rc), ("ip", 0), ("mpirun", 0)):
+        (d / name).write_text(f"#!/bin/sh\nexit {rc}\n")
+        (d / name).chmod(0o755)
+    return d
+
+
+@pytest.mark.parametrize("missing", ["refused", "no unshare"])
+def test_several_ranks_without_namespace_warn_once(tmp_path, monkeypatch, capsys, missing):
+    """No private network namespace (simulated: unshare refuses, or is absent): mpirun runs unwrapped
+    and one warning line, once per process however many segments start, names how to avoid it."""
+    from dem_cases import runner
+
+    fake = _fake_bin(tmp_path / "bin", unshare_rc=1)
+    monkeypatch.setenv("PATH", f"{fake}{os.pathsep}{os.environ['PATH']}")
+    if missing == "no unshare":
+        which = shutil.which
+        monkeypatch.setattr(shutil, "which", lambda n, *a, **k: None if n == "unshare" else which(n, *a, **k))
+    monkeypatch.setattr(runner, "_warned_no_namespace", False)
+    cmds = [runner.command("liggghts", "in.deck", "log.x", 2) for _ in range(3)]
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1, err
+    assert "all network interfaces" in err[0] and "--np 1" in err[0], err[0]
+    assert ("refused" if missing == "refused" else "unshare not found") in err[0], err[0]
+    assert all(c[0] == str(fake / "mpirun") for c in cmds), cmds[0]
+    assert runner.command("liggghts", "in.deck", "log.x", 1)[0] != str(fake / "mpirun")  # one rank: no mpirun
+    assert not capsys.readouterr().err
+
+
+def test_several_ranks_with_namespace_do_not_warn(tmp_path, monkeypatch, capsys):
+    from dem_cases import runner
+
+    fake = _fake_bin(tmp_path / "bin", unshare_rc=0)
+    monkeypatch.setenv("PATH", f"{fake}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.setattr(runner, "_warned_no_namespace", False)
+    cmd = runner.command("liggghts", "in.deck", "log.x", 2)
+    assert cmd[0] == str(fake / "unshare") and str(fake / "mpirun") in cmd
+    assert not capsys.readouterr().err
