@@ -13,7 +13,10 @@ Verdict, per model:
   "rolls misplaced" same number and senses, but a centre outside tol or a wall flow that differs;
   "different rolls" a different number of rolls or of senses;
   "not converged"   the solution met neither convergence criterion (docs/formats.md): its rolls
-                    are listed but never judged.
+                    are listed but never judged;
+  "not fitted"      the solution is at the case values although the model has parameters to fit
+                    (no fit, or an unusable one): a model is judged only at parameters fitted to
+                    the DEM, so its rolls are listed but never judged.
 Also reported, `dominant`: the strongest roll of each sense in DEM vs model (centre distance,
 height/bed and wall-distance differences, strength ratio), which stays meaningful when a
 noise-free model shows extra weak rolls that the DEM's error bars would hide.
@@ -25,7 +28,7 @@ from scipy.optimize import linear_sum_assignment
 
 from granconv.fields import Grid
 
-VERDICT_RANK = {"agrees": 0, "rolls misplaced": 1, "different rolls": 2, "not converged": 3}
+VERDICT_RANK = {"agrees": 0, "rolls misplaced": 1, "different rolls": 2, "not converged": 3, "not fitted": 4}
 K_JOINT = 3.0   # a roll must stand this many joint standard errors above zero to be counted
 
 
@@ -34,12 +37,13 @@ def _visible(r: dict) -> bool:
     return err is None or not err > 0 or r["strength"] >= K_JOINT * err
 
 
-def match_rolls(dem: dict, mod: dict, grid: Grid, *, converged: bool = True) -> dict:
+def match_rolls(dem: dict, mod: dict, grid: Grid, *, converged: bool = True, fitted: bool = True) -> dict:
     """Match the rolls of two roll-finder results (RollResult.to_dict()) that lie inside the bed.
 
     Rolls above the bed height (a continuum box filled to the lid has material where the
     DEM has none) are left out of the match and of the verdict; they stay listed in `rolls`.
-    A solution that is not `converged` gets the verdict "not converged" whatever its rolls.
+    A solution that is not `converged` gets the verdict "not converged" whatever its rolls, one
+    that is not `fitted` (case values of a model with parameters to fit) "not fitted".
     """
     in_d = [k for k, r in enumerate(dem["rolls"]) if r.get("in_bed", True)]
     in_m = [k for k, r in enumerate(mod["rolls"]) if r.get("in_bed", True)]
@@ -87,7 +91,9 @@ def match_rolls(dem: dict, mod: dict, grid: Grid, *, converged: bool = True) -> 
     flow_same = all(a == b for a, b in flows.values())
     same_count = len(rd) == len(rm)
     senses_same = sorted(r["sense"] for r in rd) == sorted(r["sense"] for r in rm)
-    if not converged:
+    if not fitted:
+        verdict = "not fitted"
+    elif not converged:
         verdict = "not converged"
     elif same_count and senses_same and not unmatched_d and all(p["within"] for p in pairs) and flow_same:
         verdict = "agrees"
@@ -114,3 +120,13 @@ def best_model(matches: dict) -> str | None:
         return (VERDICT_RANK[m["verdict"]], m["mean_distance"] if m["mean_distance"] is not None else np.inf)
     name, m = min(matches.items(), key=key)
     return name if m["verdict"] in ("agrees", "rolls misplaced") else None
+
+
+def best_model_text(result: dict) -> str:
+    """What a reader is told: the best model, "neither" when models were judged and none agrees,
+    "none judged" when no model's solution could be judged (not converged, not fitted)."""
+    if result.get("best_model"):
+        return str(result["best_model"])
+    verdicts = [m["verdict"] for m in (result.get("matches") or {}).values()]
+    judged = [v for v in verdicts if v not in ("not converged", "not fitted")]
+    return "neither" if judged or not verdicts else "none judged"

@@ -22,7 +22,7 @@ from granconv.errors import InputError
 from granconv.fields import read_fields
 from granconv.stage import Inputs, Stage, Writer
 
-from continuum.models import model_names
+from continuum.models import declarations, model_names
 
 from compare.comparison.field_errors import field_errors
 from compare.comparison.matching import best_model, match_rolls
@@ -31,7 +31,7 @@ from compare.comparison.run_dir import require, run_dir
 from compare.comparison.same_case import check_same_case
 from compare.comparison.summary import flat_row, verdict_table
 
-ALGO_VERSION = 6  # bump when the comparison changes, so older compare.json files count as stale
+ALGO_VERSION = 7  # bump when the comparison changes, so older compare.json files count as stale
 FIELD_STAGES = ("cg", "seeds")
 
 
@@ -80,6 +80,22 @@ def solution_convergence(sol) -> dict:
             if crit == "none" else "")
     return {"criterion": str(crit), "judged": crit != "none", "periods": periods,
             "error_bars": str(a.get("error_bars", "")), **num, "flag": flag}
+
+
+def parameter_record(model: str, sol) -> dict:
+    """Where a solution's parameters came from; `judged` is False at case values of a model that
+    has parameters to fit (declared `fitted`): a model is judged only at values fitted to the DEM.
+    A model without such parameters (its constants are the grains' own) is judged at the case's."""
+    source = sol.attrs.get("parameter_source")
+    decl = declarations().get(model)
+    needs_fit = decl is not None and any(p.fitted for p in decl.PARAMETERS.values())
+    if source is None:  # written before the source was recorded (or by hand): nothing to go by
+        return {"source": "not recorded", "needs_fit": needs_fit, "judged": True, "flag": ""}
+    source = str(source)
+    judged = source == "fit" or not needs_fit
+    flag = "" if judged else (f"solved at the case values ({source}), not at parameters fitted to the DEM: "
+                              "rolls listed, not judged")
+    return {"source": source, "needs_fit": needs_fit, "judged": judged, "flag": flag}
 
 
 def with_joint_errors(rolls: dict, other, other_grid) -> dict:
@@ -145,7 +161,9 @@ class CompareStage(Stage):
         for m in self.models:
             rolls[m] = with_joint_errors(rolls[m], found["dem"], fields.grid)
             dem_joint = with_joint_errors(rolls["dem"], found[m], self.sols[m].grid)
-            matches[m] = match_rolls(dem_joint, rolls[m], fields.grid, converged=convergence[m]["judged"])
+            matches[m] = match_rolls(dem_joint, rolls[m], fields.grid, converged=convergence[m]["judged"],
+                                     fitted=parameter_record(m, self.sols[m])["judged"])
+            matches[m]["parameters"] = parameter_record(m, self.sols[m])
             matches[m]["dem_strength_err_joint"] = [r["strength_err_joint"] for r in dem_joint["rolls"]]
         floor = float(case["cg"]["density_floor"])
         return self._result(bed, rolls, convergence, matches,

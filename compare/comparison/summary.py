@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import math
 
+from compare.comparison.matching import best_model_text
+
 
 def finite_mean(xs):
     """Mean of the finite numbers among `xs` (None and NaN left out); None when there are none."""
@@ -69,10 +71,13 @@ def verdict_table(result: dict) -> str:
             verdict += f" [{cv['criterion']}" + (f", {cv['periods']} periods]" if cv.get("periods") else "]")
             if cv["flag"]:
                 verdict += " " + cv["flag"]
+        par = (result["matches"].get(who) or {}).get("parameters") or {}
+        if par.get("flag"):
+            verdict += " " + par["flag"]
         n = f"{len(inbed)} ({rr['count']})"
         lines.append(f"{who.upper():6} {n:>18} {senses or '-':>8} "
                      f"{'-' if hb is None else f'{hb:.2f}':>6} {'-' if wd is None else f'{wd:.2f}':>7} "
                      f"{fl['left_wall']['direction'] + '/' + fl['right_wall']['direction']:>10} "
                      f"{fl['middle']['direction']:>7}  {verdict}")
-    lines.append(f"model placing the rolls where DEM does: {result['best_model'] or 'neither'}")
+    lines.append(f"model placing the rolls where DEM does: {best_model_text(result)}")
     return "\n".join(lines)

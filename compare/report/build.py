@@ -21,6 +21,7 @@ from granconv.fields import stream_function
 from continuum.fitted import MIN_VARIANCE_EXPLAINED, read_fit, variance_explained
 from continuum.models import declarations
 
+from compare.comparison.matching import best_model_text
 from compare.report import plots
 from compare.report.inputs import Case, bench_rows, read_stability
 
@@ -139,7 +140,7 @@ def overview_rows(cases: list[Case], keys: dict, infos: dict) -> list[dict]:
                 models.append(None)
         rows.append({"name": c.name, "key": keys[i], "gamma": fmt(r["gamma"]), "aspect": fmt(r["derived"]["aspect_ratio_bed"]),
                      "dem_rolls": _nroll(r["rolls"]["dem"]), "models": models, "model_names": names,
-                     "best": r["best_model"] or "neither"})
+                     "best": best_model_text(r)})
     return rows
 
 

@@ -100,3 +100,25 @@ def test_not_a_run_dir(tmp_path):
     assert_one_line_error(run_cli("compare", tmp_path / "nope"), "not a directory")
     (tmp_path / "empty").mkdir()
     assert_one_line_error(run_cli("compare", tmp_path / "empty"), "case.toml")
+
+
+def test_solutions_at_case_values_are_not_judged(run_dir):
+    """A model with parameters to fit is judged only at fitted values; one whose constants are the
+    grains' own (model C) is judged at the case values."""
+    import h5py
+    from types import SimpleNamespace
+    from compare.comparison.matching import best_model_text
+    from compare.comparison.stage import parameter_record
+    d, case = run_dir
+    with h5py.File(d / "solution_A.h5", "a") as f:
+        f.attrs["parameter_source"] = "case (fit unusable)"
+    res = compare_run(d, quiet=True, force=True)
+    assert res["matches"]["A"]["verdict"] == "not fitted"
+    assert res["matches"]["B"]["verdict"] == "different rolls"  # judged: no source recorded
+    assert res["best_model"] is None and best_model_text(res) == "neither"
+    with h5py.File(d / "solution_B.h5", "a") as f:
+        f.attrs["parameter_source"] = "case"
+    res = compare_run(d, quiet=True, force=True)
+    assert res["matches"]["B"]["verdict"] == "not fitted" and best_model_text(res) == "none judged"
+    assert parameter_record("A", SimpleNamespace(attrs={"parameter_source": "fit"}))["judged"]
+    assert parameter_record("C", SimpleNamespace(attrs={"parameter_source": "case"}))["judged"]

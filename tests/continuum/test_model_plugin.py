@@ -154,7 +154,10 @@ def test_model_p_compared_and_reported(model_p_run, model_p_fit):
     assert p.returncode == 0, p.stderr
     cmp = json.loads((d / "compare.json").read_text())
     assert cmp["models"] == ["P"] and "P" in cmp["fits"]
-    assert cmp["matches"]["P"]["verdict"] == "agrees"  # the twin is the solution itself
+    # the twin is the solution itself: the same rolls, but solved at the case values of a model with
+    # parameters to fit, so not judged
+    assert cmp["rolls"]["P"]["count"] == cmp["rolls"]["dem"]["count"] > 0
+    assert cmp["matches"]["P"]["verdict"] == "not fitted", cmp["matches"]["P"]
     p = run_cli("report", d, "--out", root / "report", env=env)
     assert p.returncode == 0, p.stderr
     html = (root / "report" / "index.html").read_text()
