@@ -166,12 +166,17 @@ def _dominant_rows(c: Case) -> list[list[str]]:
     return rows
 
 
+def _pos(v, e) -> str:
+    """A roll-centre coordinate with its 1σ error; no error shown when the source has none."""
+    return f"{v:.2f} ± {e:.2f}" if e else f"{v:.2f} (no error bars)"
+
+
 def _roll_rows(c: Case, sources) -> list[list[str]]:
     rows = []
     for n in sources:
         for r in c.cmp["rolls"][n]["rolls"]:
             rows.append([plots.SOURCE_LABEL.get(n, n), r["sense"] + ("" if r.get("in_bed", True) else " (above bed)"),
-                         f"{r['x']:.2f} ± {r['x_err'] or 0:.2f}", f"{r['z']:.2f} ± {r['z_err'] or 0:.2f}",
+                         _pos(r["x"], r.get("x_err")), _pos(r["z"], r.get("z_err")),
                          f"{r['height_over_bed']:.2f}", f"{r['wall_distance']:.2f}", fmt(r["strength"]),
                          fmt(r["significance"], 3)])
     return rows

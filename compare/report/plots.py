@@ -139,8 +139,12 @@ def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_he
     return fig
 
 
+UNJUDGED = ("not converged", "not fitted")  # verdicts whose rolls are listed, never judged
+
+
 def fig_rolls_vs_aspect(results: list[dict]):
-    """Roll-centre height over bed height and wall distance over width vs the bed aspect ratio."""
+    """Roll-centre height over bed height and wall distance over width vs the bed aspect ratio;
+    the rolls of a solution that could not be judged are drawn faint and labelled so."""
     plt.rcParams.update(STYLE)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.6, 3.8), constrained_layout=True)
     ars = sorted({r["derived"]["aspect_ratio_bed"] for r in results})
@@ -155,11 +159,13 @@ def fig_rolls_vs_aspect(results: list[dict]):
             if not rr:
                 continue
             x = np.full(len(rr), ar + offs.get(who, 0))
-            lab = SOURCE_LABEL.get(who, who) if who not in seen else None
-            seen.add(who)
+            judged = who == "dem" or res["matches"][who]["verdict"] not in UNJUDGED
+            name = SOURCE_LABEL.get(who, who) + ("" if judged else " (not judged)")
+            lab = name if name not in seen else None
+            seen.add(name)
             kw = dict(fmt="o" if who == "dem" else ("s" if who == "A" else "^"), color=SOURCE_COLOR.get(who, "k"),
                       ms=5.5, capsize=2.5, elinewidth=1, mfc="white" if who != "dem" else SOURCE_COLOR["dem"],
-                      mew=1.3, label=lab)
+                      mew=1.3, label=lab, alpha=1.0 if judged else 0.3)
             a1.errorbar(x, [r["height_over_bed"] for r in rr], yerr=[r["height_over_bed_err"] or 0 for r in rr], **kw)
             kw["label"] = None
             a2.errorbar(x, [r["wall_distance"] / W for r in rr], yerr=[(r["x_err"] or 0) / W for r in rr], **kw)
@@ -184,7 +190,7 @@ def fig_rolls_vs_aspect(results: list[dict]):
 
 
 def fig_fit_params(fits: list[tuple[str, str, dict]]):
-    """Fitted parameters per case with 1σ error bars, equation-based vs forward. fits: (case, model, fit json)."""
+    """Fitted parameters per case with 1σ error bars, one marker per fit method. fits: (case, model, fit json)."""
     plt.rcParams.update(STYLE)
     params = []
     for _, model, fit in fits:
@@ -200,7 +206,7 @@ def fig_fit_params(fits: list[tuple[str, str, dict]]):
                              constrained_layout=True)
     cases = sorted({c for c, _, _ in fits})
     for ax, (model, n) in zip(axes.flat, params):
-        for meth, mk, dx in (("equation", "o", -0.12), ("forward", "s", 0.12)):
+        for meth, mk, dx in (("equation", "o", -0.16), ("forward", "s", 0.0), ("constitutive", "D", 0.16)):
             xs, ys, es, bad = [], [], [], []
             for c, m, fit in fits:
                 p = fit.get("methods", {}).get(meth, {}).get("params", {}).get(n)
@@ -212,7 +218,7 @@ def fig_fit_params(fits: list[tuple[str, str, dict]]):
                 bad.append(not fit["methods"][meth]["converged"])
             if xs:
                 ax.errorbar(xs, ys, yerr=es, fmt=mk, ms=5, capsize=2.5, color=SOURCE_COLOR[model],
-                            mfc="white" if meth == "equation" else SOURCE_COLOR[model], label=meth)
+                            mfc="white" if meth != "forward" else SOURCE_COLOR[model], label=meth)
                 for x, y, b in zip(xs, ys, bad):
                     if b:
                         ax.plot(x, y, "x", color="red", ms=10, mew=2)
@@ -223,7 +229,8 @@ def fig_fit_params(fits: list[tuple[str, str, dict]]):
         ax.grid(alpha=0.25)
     for ax in list(axes.flat)[len(params):]:
         ax.axis("off")
-    axes.flat[0].legend(frameon=False)
+    if axes.flat[0].get_legend_handles_labels()[0]:
+        axes.flat[0].legend(frameon=False)
     fig.suptitle("Fitted coefficients (1σ: larger of covariance and bootstrap; red × = fit did not converge)",
                  fontsize=10.5)
     return fig

@@ -91,6 +91,7 @@ def test_report_html_is_self_contained(rendered):
     assert "model A" in summary and "fit unusable" in summary and "at c0_sq = 0.5 ± 0.05 (fit)" in summary  # the fitted ones only
     assert "neither periodic nor stationary within 400 periods" in text and "periodic after" in text
     assert "explains 2% of the variance" in text and "ρ z" not in text and "rms z-score" in text
+    assert "built-in method" not in text and "<bound method" not in text  # template keys that shadow dict methods
 
 
 def test_report_renders_in_chromium(rendered, tmp_path):
