@@ -2,7 +2,7 @@
 
 A bar's carriage returns make a redirected log unreadable, so without a TTY the same calls
 (`update`, `set_postfix`, `close`) print one plain line every `PLAIN_EVERY_S` seconds and one
-at the end. The command-line flag that turns it off is `--no-progress` in every stage
+at the end. The command-line flag that turns it off is `--no-progress` in every stage that shows progress (dem, cg, solve, fit)
 (`--quiet` is kept as its alias).
 """
 from __future__ import annotations
