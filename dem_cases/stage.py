@@ -25,7 +25,7 @@ from granconv.case_toml import case_toml
 from granconv.errors import InputError
 from granconv.stage import Inputs, Stage, Writer, case_argument
 
-from dem_cases import generate as gen
+import dem_cases.generate as gen
 from dem_cases.dumpread import truncate_from_step
 from dem_cases.euler import EULER_DIR
 from dem_cases.ingest import ingest
