@@ -11,8 +11,8 @@ from granconv.case_toml import case_toml
 from granconv.fields import read_fields
 from granconv.units import Units
 
-from tests.coarse_grain.test_cg_pipeline import roll_particles
-from tests.helpers.cli import assert_one_line_error, run_cli
+from tests.helpers.cg import roll_particles
+from tests.helpers.cli import assert_one_line_error, run_cli, run_cli_here
 
 CYCLES, P = 4, 8
 
@@ -23,7 +23,7 @@ def ref(tmp_path_factory):
     d = tmp_path_factory.mktemp("foreign")
     case, n = roll_particles(d / "particles.h5", cycles=CYCLES, P=P)
     (d / "case.toml").write_text(case_toml(case_config(case)))
-    p = run_cli("cg", d / "particles.h5", "--out", d / "fields.h5")
+    p = run_cli_here("cg", d / "particles.h5", "--out", d / "fields.h5")
     assert p.returncode == 0, p.stderr
     return d, case, read_fields(d / "fields.h5")
 

@@ -8,46 +8,17 @@ import pytest
 
 from granconv.fields import read_fields
 
-from tests.helpers.cli import assert_one_line_error, run_cli
-from tests.helpers.cg import TWO_PI, synth_case, write_particles
+from tests.helpers.cli import assert_one_line_error, run_cli, run_cli_here
+from tests.helpers.cg import ROLL_BOX, TWO_PI, roll_particles, synth_case, write_particles
 
-W = H = 40.0
-
-
-def roll_particles(path, cycles=6, transient=1, P=16, omega=0.005, A=2.0, Rb=14.0, nx=20, nz=20,
-                   phase_offset=0.0, times=None, cg=None):
-    """A disk of grains (lattice, d = 1) turning slowly as a rigid roll while the whole bed bounces.
-
-    r_i(t) = r0 + Rot(Ωt)(R_i − r0) + A sin t ẑ: oscillation velocity A ≫ roll velocity Ω·Rb,
-    as in a vibrated bed. The Lagrangian drift is Ω × (r − r0); so is the Eulerian mean
-    where the density is uniform.
-    """
-    xs = np.arange(0.5, W, 1.0)
-    X, Z = np.meshgrid(xs, xs)
-    x0, z0 = W / 2, H / 2
-    sel = (X - x0) ** 2 + (Z - z0) ** 2 < Rb**2
-    X, Z = X[sel], Z[sel]
-    n = X.size
-    case = synth_case(W=W, H=H, gap=1.0, d=1.0, n=n, cycles=cycles, transient=transient, phases=P,
-                      nx=nx, nz=nz, cg=cg)
-    t = TWO_PI * np.arange(cycles * P) / P + phase_offset if times is None else np.asarray(times)
-    F = t.size
-    pos, vel = np.empty((F, n, 3)), np.empty((F, n, 3))
-    for k, tk in enumerate(t):
-        th = omega * tk
-        rx = math.cos(th) * (X - x0) - math.sin(th) * (Z - z0)
-        rz = math.sin(th) * (X - x0) + math.cos(th) * (Z - z0)
-        pos[k, :, 0], pos[k, :, 1], pos[k, :, 2] = x0 + rx, 0.5, z0 + rz + A * math.sin(tk)
-        vel[k, :, 0], vel[k, :, 1], vel[k, :, 2] = -omega * rz, 0.0, omega * rx + A * math.cos(tk)
-    write_particles(path, case, pos, vel, np.full(n, 0.5), time=t)
-    return case, n
+W = H = ROLL_BOX
 
 
 @pytest.fixture(scope="module")
 def roll_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("cg_roll")
     case, n = roll_particles(d / "particles.h5")
-    proc = run_cli("cg", d / "particles.h5", "--out", d / "fields.h5")
+    proc = run_cli_here("cg", d / "particles.h5", "--out", d / "fields.h5")
     assert proc.returncode == 0, proc.stderr
     return d, case, n
 

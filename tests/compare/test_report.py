@@ -10,43 +10,11 @@ import h5py
 import numpy as np
 import pytest
 
-from compare.comparison.stage import compare_run
 from granconv.case import case_config, validate
 
 from tests.helpers.cli import assert_one_line_error, run_cli
-from tests.helpers.synthetic_fields import continuum_grid, small_case, write_case_toml, write_roll_bed
-
-
-def _case_dir(root, name, height_mm, fit=False, stability=False):
-    case = small_case(box={"height_mm": height_mm}, fill={"layers": height_mm * 0.6})
-    case = validate({**case_config(case), "name": name})
-    d = root / name
-    d.mkdir()
-    write_case_toml(d / "case.toml", case)
-    g = continuum_grid(case, 24, int(24 * height_mm / 30))
-    write_roll_bed(d / "fields.h5", case, g, err=1e-3, seed=1)
-    write_roll_bed(d / "solution_A.h5", case, g, stage="solve", seed=2, shift=1)
-    write_roll_bed(d / "solution_B.h5", case, g, stage="solve", seed=3, n_rolls=4)
-    if stability:
-        with h5py.File(d / "stability_A.h5", "w") as f:
-            q = np.linspace(0.05, 1.5, 30)
-            f["q"] = q
-            f["gamma"] = np.array([1.05, 1.2])
-            f["sigma_eff"] = np.array([-0.05 - 0.1 * (q - 0.4) ** 2, 0.02 - 0.1 * (q - 0.4) ** 2])
-            f["gamma_c"] = 1.12
-            f["q_m"] = 0.4
-    if fit:
-        p = {"value": 9.5, "stderr": 0.2, "stderr_bootstrap": 0.3}
-        meth = {"params": {"T": p, "R": {"value": 11.0, "stderr": 0.5, "stderr_bootstrap": 0.4}}, "misfit": 0.1,
-                "wall_time_s": 0.2, "converged": True, "message": "ok"}
-        bad = {**meth, "converged": False, "message": "least_squares did not converge (max evaluations)"}
-        fields_hash = h5py.File(d / "fields.h5", "r").attrs["input_hash"]
-        (d / "fit_A.json").write_text(json.dumps({
-            "stage": "fit", "model": "A", "case_name": name, "fields_input_hash": fields_hash, "input_hash": "h",
-            "methods": {"equation": meth, "forward": bad}, "best_method": "equation", "best": meth["params"],
-            "converged": True, "all_converged": False}))
-    compare_run(d, quiet=True)
-    return d
+from tests.helpers.report import compared_case_dir
+from tests.helpers.synthetic_fields import continuum_grid, small_case, write_roll_bed
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +23,8 @@ def rendered(tmp_path_factory):
     base = tmp_path_factory.mktemp("report")
     root = base / "sweep"
     root.mkdir()
-    sq = _case_dir(root, "square", 45.0, fit=True, stability=True)
-    _case_dir(root, "tall", 80.0)
+    sq = compared_case_dir(root, "square", 45.0, fit=True, stability=True)
+    compared_case_dir(root, "tall", 80.0)
     with h5py.File(sq / "solution_A.h5", "r+") as f:  # as granconv solve records a fallback and a convergence
         f.attrs["parameter_source"] = "case (fit unusable)"
         f.attrs["fit_problems"] = json.dumps(["equation fit explains 2% of the variance (< 50%)"])
@@ -114,7 +82,7 @@ def test_report_renders_in_chromium(rendered, tmp_path):
 def test_report_bad_input(tmp_path):
     sweep = tmp_path / "sweep"
     sweep.mkdir()
-    _case_dir(sweep, "tall", 60.0)
+    compared_case_dir(sweep, "tall", 60.0)
     assert_one_line_error(run_cli("report", tmp_path / "missing"), "not a directory")
     (tmp_path / "emptydir").mkdir()
     assert_one_line_error(run_cli("report", tmp_path / "emptydir"), "no case.toml")
@@ -125,7 +93,7 @@ def test_report_bad_input(tmp_path):
 
 
 def test_report_stale_compare_is_refused(tmp_path):
-    d = _case_dir(tmp_path, "square", 45.0)
+    d = compared_case_dir(tmp_path, "square", 45.0)
     case = validate({**case_config(small_case(box={"height_mm": 45.0}, fill={"layers": 27.0})), "name": "square"})
     write_roll_bed(d / "fields.h5", case, continuum_grid(case, 24, 36), err=1e-3, seed=7)  # new fields, old compare.json
     assert_one_line_error(run_cli("report", d, "--out", tmp_path / "r"), "compare.json", "other fields")
@@ -136,7 +104,7 @@ def test_report_escapes_artifact_text_and_keeps_same_named_cases_apart(tmp_path)
     two cases with one name get their own figure file and HTML id."""
     root = tmp_path / "sweep"
     root.mkdir()
-    d1 = _case_dir(root, "twin", 45.0, fit=True)
+    d1 = compared_case_dir(root, "twin", 45.0, fit=True)
     d2 = root / "twin_again"
     shutil.copytree(d1, d2)  # the same case name in a second directory
     evil = '<script>alert("x")</script>'

@@ -14,41 +14,25 @@ from scipy.integrate import cumulative_trapezoid
 
 from granconv.fields import read_fields
 
-from tests.helpers.cli import run_cli
+from tests.helpers.cli import run_cli_here
+from tests.helpers.dem import TINY, edited
 
-SETTLED = """
-name = "settled"
-[drive]
-gamma = 0.0
-frequency_hz = 25.0
-[box]
-width_mm = 15.0
-height_mm = 20.0
-gap_mm = 1.2
-[grains]
-diameter_mm = 1.0
-wall_friction = 0.0
-[fill]
-n_grains = 200
-[run]
-settle_time_s = 0.1
-cycles = 3
-transient_cycles = 1
-phases_per_cycle = 8
-frame = "box"
-[cg]
-width_d = 1.0   # a narrow kernel (cut-off 2 d) leaves a bed interior beyond one cut-off of the bottom and the surface
-"""
+# the tiny case at rest (Γ = 0) with frictionless walls; record_contacts is left out: recorded by default
+SETTLED = edited(TINY.format(frame="box", cycles=3, contacts="false"), [
+    ('name = "tiny"', 'name = "settled"'), ("gamma = 3.0", "gamma = 0.0"),
+    ("diameter_mm = 1.0\n", "diameter_mm = 1.0\nwall_friction = 0.0\n"), ("record_contacts = false\n", "")],
+    # a narrow kernel (cut-off 2 d) leaves a bed interior beyond one cut-off of the bottom and the surface
+    "[cg]\nwidth_d = 1.0\n")
 
 
 @pytest.fixture(scope="module")
 def settled(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("settled")
     case = tmp / "settled.toml"
-    case.write_text(SETTLED)  # record_contacts is not set: contacts are recorded by default
-    proc = run_cli("dem", case, "--out", tmp / "run", "--quiet", timeout=900)
+    case.write_text(SETTLED)
+    proc = run_cli_here("dem", case, "--out", tmp / "run", "--quiet")
     assert proc.returncode == 0, proc.stderr
-    proc = run_cli("cg", tmp / "run" / "particles.h5", "--out", tmp / "run" / "fields.h5")
+    proc = run_cli_here("cg", tmp / "run" / "particles.h5", "--out", tmp / "run" / "fields.h5")
     assert proc.returncode == 0, proc.stderr
     return tmp / "run"
 

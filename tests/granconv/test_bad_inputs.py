@@ -11,12 +11,10 @@ rejected, never evaluated.
 """
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +23,7 @@ import pytest
 from granconv.artifacts import atomic_h5
 from granconv.case import case_config, load_case, validate
 
-from tests.helpers.cli import EXAMPLES, assert_one_line_error, run_cli
-
-DEFAULT = EXAMPLES / "default.toml"
+from tests.helpers.sandbox import DEFAULT, Sandbox, snapshot, write_fields, write_run_dir
 
 
 def installed(module: str) -> bool:
@@ -35,60 +31,6 @@ def installed(module: str) -> bool:
         return importlib.util.find_spec(module) is not None
     except ModuleNotFoundError:
         return False
-
-
-# ---------------------------------------------------------------- the harness
-
-def snapshot(root: Path) -> dict:
-    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
-
-
-class Sandbox:
-    """tmp/in (inputs), tmp/run (run directory with an earlier file), tmp/cwd (working directory)."""
-
-    def __init__(self, root: Path):
-        self.root = root
-        self.inp = root / "in"
-        self.run = root / "run"
-        self.cwd = root / "cwd"
-        for d in (self.inp, self.run, self.cwd):
-            d.mkdir(parents=True, exist_ok=True)
-        (self.run / "earlier.txt").write_text("written by an earlier run\n")
-
-    def file(self, name: str, text: str | bytes) -> Path:
-        p = self.inp / name
-        p.write_bytes(text if isinstance(text, bytes) else text.encode())
-        return p
-
-    def case(self, name: str = "bad.toml", edit: str = "", base: Path = DEFAULT) -> Path:
-        return self.file(name, base.read_text() + "\n" + edit)
-
-    def sweep(self, body: str, name: str = "bad_sweep.toml", base: Path = DEFAULT) -> Path:
-        return self.file(name, f'base = "{base}"\n{body}')
-
-    def check(self, args, *fragments, env=None, allowed: Path | None = None, cmd_prefix=None, status_prefix=None):
-        """Run `granconv ARGS`; assert the bad-input contract. `allowed`: where new files may appear;
-        `status_prefix`: status lines of the stage ("granconv dem: ...") tolerated before the one error line."""
-        before = snapshot(self.root)
-        if cmd_prefix:
-            e = dict(os.environ)
-            e.update(env or {})
-            proc = subprocess.run([*cmd_prefix, sys.executable, "-m", "granconv.cli", *map(str, args)],
-                                  cwd=self.cwd, env=e, capture_output=True, text=True, timeout=120)
-        else:
-            proc = run_cli(*args, cwd=self.cwd, env=env, timeout=120)
-        if status_prefix:
-            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-            assert all(ln.startswith(status_prefix) for ln in lines[:-1]), proc.stderr
-            proc = subprocess.CompletedProcess(proc.args, proc.returncode, proc.stdout, lines[-1] + "\n")
-        assert_one_line_error(proc, *fragments)
-        after = snapshot(self.root)
-        for p, h in before.items():
-            assert after.get(p) == h, f"{p} was changed or removed by a failed command"
-        new = [p for p in after if p not in before]
-        outside = [p for p in new if allowed is None or not p.is_relative_to(allowed)]
-        assert not outside, f"files created outside the run directory: {outside}"
-        return proc
 
 
 @pytest.fixture
@@ -381,20 +323,6 @@ def _particles(path: Path, case: dict, nan: bool = False) -> None:
         f["observables/plate_z/value"] = np.zeros(F)
 
 
-def _fields(path: Path, case: dict, stage: str = "cg", h: str = "a" * 64) -> None:
-    """A fields.h5 / solution.h5 in the shared field layout for `case`."""
-    from granconv.fields import Grid, write_grid, write_var
-
-    d = case["derived"]
-    grid = Grid(d["continuum_width"], d["continuum_height"], 8, 8)
-    phase = np.linspace(0, 2 * np.pi, 4, endpoint=False)
-    with atomic_h5(path, input_hash=h, case=case_config(case), stage=stage) as f:
-        write_grid(f, grid)
-        for v in ("rho", "jx", "jz"):
-            write_var(f, "cycle_mean", v, np.full((8, 8), 0.3), stderr=np.full((8, 8), 0.01))
-            write_var(f, "phase", v, np.full((4, 8, 8), 0.3), phase=phase)
-
-
 def _other_case() -> dict:
     raw = {**case_config(load_case(DEFAULT))}
     raw["drive"] = {**raw["drive"], "gamma": 2.0}
@@ -472,43 +400,31 @@ def test_stability_negative_T(sb):
 
 def test_fit_fields_from_another_case(sb):
     f = sb.inp / "fields.h5"
-    _fields(f, _other_case())
+    write_fields(f, _other_case())
     sb.check(["fit", "A", f, "--case", DEFAULT, "--out", sb.run / "fit_A.json"], "fields.h5", allowed=sb.run)
     assert not (sb.run / "fit_A.json").exists()
 
 
-def test_fit_corrupt_fields(sb):
+def test_fit_corruptwrite_fields(sb):
     f = sb.file("fields.h5", os.urandom(2048))
     sb.check(["fit", "A", f, "--case", DEFAULT, "--out", sb.run / "fit_A.json"], "fields.h5", allowed=sb.run)
 
 
 def test_fit_unknown_model(sb):
     f = sb.inp / "fields.h5"
-    _fields(f, load_case(DEFAULT))
+    write_fields(f, load_case(DEFAULT))
     sb.check(["fit", "Z", f, "--case", DEFAULT, "--out", sb.run / "fit.json"], "'Z'", allowed=sb.run)
 
 
 # ---------------------------------------------------------------- compare / report
 
-def _run_dir(sb, case_for_solutions: dict | None = None, skip: str = "") -> Path:
-    d = sb.run / "case1"
-    d.mkdir()
-    case = load_case(DEFAULT)
-    shutil.copyfile(DEFAULT, d / "case.toml")
-    _fields(d / "fields.h5", case)
-    for m in "AB":
-        if f"solution_{m}.h5" != skip:
-            _fields(d / f"solution_{m}.h5", case_for_solutions or case, stage="solve", h=m * 64)
-    return d
-
-
 def test_compare_missing_stage(sb):
-    d = _run_dir(sb, skip="solution_B.h5")
+    d = write_run_dir(sb, skip="solution_B.h5")
     sb.check(["compare", d], "solution_B.h5", allowed=sb.run)
 
 
 def test_compare_solution_from_another_case(sb):
-    d = _run_dir(sb, case_for_solutions=_other_case())
+    d = write_run_dir(sb, case_for_solutions=_other_case())
     sb.check(["compare", d], "solution_", allowed=sb.run)
     assert not (d / "compare.json").exists()
 
@@ -518,5 +434,5 @@ def test_report_run_dir_missing(sb):
 
 
 def test_report_without_compare(sb):
-    d = _run_dir(sb)
+    d = write_run_dir(sb)
     sb.check(["report", d, "--out", sb.run / "report"], "compare.json", allowed=sb.run)

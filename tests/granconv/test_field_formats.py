@@ -7,8 +7,8 @@ import pytest
 
 from granconv.fields import Grid, read_fields, write_xdmf
 
-from tests.coarse_grain.test_cg_pipeline import roll_particles
-from tests.helpers.cli import EXAMPLES, run_cli
+from tests.helpers.cg import roll_particles
+from tests.helpers.cli import EXAMPLES, run_cli_here
 
 netCDF4 = pytest.importorskip("netCDF4")
 xr = pytest.importorskip("xarray")
@@ -20,9 +20,9 @@ def artifacts(tmp_path_factory):
     """A real fields.h5 (granconv cg on a turning disk of grains) and a real solution_A.h5 (granconv solve)."""
     d = tmp_path_factory.mktemp("formats")
     roll_particles(d / "particles.h5", cycles=4, P=8)
-    p = run_cli("cg", d / "particles.h5", "--out", d / "fields.h5")
+    p = run_cli_here("cg", d / "particles.h5", "--out", d / "fields.h5")
     assert p.returncode == 0, p.stderr
-    p = run_cli("solve", "A", EXAMPLES / "paper_reference.toml", "--out", d, "--nx", "24", "--nz", "24",
+    p = run_cli_here("solve", "A", EXAMPLES / "paper_reference.toml", "--out", d, "--nx", "24", "--nz", "24",
                 "--cycles", "1", "--quiet")
     assert p.returncode == 0, p.stderr
     return {"fields": d / "fields.h5", "solution": d / "solution_A.h5"}

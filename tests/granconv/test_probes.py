@@ -21,38 +21,17 @@ import pytest
 
 from granconv.case import load_case
 
-from tests.granconv.test_bad_inputs import DEFAULT, Sandbox, _fields, _run_dir, snapshot
 from tests.helpers.cli import ROOT, run_cli
 from tests.helpers.dem import ISSUE14_CASE
+from tests.helpers.sandbox import DEFAULT, PatientSandbox, Sandbox, snapshot, tiny
+from tests.helpers.sandbox import write_fields as _fields, write_run_dir as _run_dir
 
 TINY = ISSUE14_CASE
-
-
-class PatientSandbox(Sandbox):
-    """The catalogue's sandbox with a longer timeout: on a loaded box the import of numba alone takes minutes."""
-
-    def check(self, *a, **kw):
-        import tests.granconv.test_bad_inputs as bad
-
-        plain = bad.run_cli
-        bad.run_cli = lambda *args, timeout=None, **k: plain(*args, timeout=900, **k)
-        try:
-            return super().check(*a, **kw)
-        finally:
-            bad.run_cli = plain
 
 
 @pytest.fixture
 def sb(tmp_path):
     return PatientSandbox(tmp_path)
-
-
-def tiny(sb, name="tiny.toml", replace=(), extra="") -> Path:
-    text = TINY
-    for a, b in replace:
-        assert a in text
-        text = text.replace(a, b)
-    return sb.file(name, text + extra)
 
 
 # ---------------------------------------------------------------- case values

@@ -10,8 +10,8 @@ import pytest
 
 from compare.sweep.tasks import MARKER_ENV, SWEEP_DIR_ENV, SWEEP_RUN_ENV, kill_leftovers, kill_stale
 
-from tests.granconv.test_probes import PatientSandbox, tiny
 from tests.helpers.cli import run_cli
+from tests.helpers.sandbox import PatientSandbox, tiny
 
 
 @pytest.fixture

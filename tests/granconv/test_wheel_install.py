@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.compare.test_report import _case_dir
+from tests.helpers.report import compared_case_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,7 +53,7 @@ def test_report_from_the_wheel_is_complete(installed):
     bin_dir, tmp = installed
     root = tmp / "runs"
     root.mkdir()
-    d = _case_dir(root, "square", 45.0)
+    d = compared_case_dir(root, "square", 45.0)
     p = _run(bin_dir / "granconv", "report", d, "--out", tmp / "report", cwd="/")
     assert p.returncode == 0, p.stderr
     assert "left out" not in p.stderr

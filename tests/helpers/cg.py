@@ -17,6 +17,7 @@ from granconv.case import case_config, validate
 # 1 paper length unit (g/ω²) = 1 mm at this frequency, so mm and paper units coincide
 FREQ_MM = math.sqrt(9.81 / 1e-3) / (2 * math.pi)
 TWO_PI = 2 * math.pi
+ROLL_BOX = 40.0  # width = height of roll_particles' box (paper units)
 
 
 def synth_case(W=40.0, H=40.0, gap=1.0, d=1.0, n=100, cycles=6, transient=1, phases=16, cg=None,
@@ -93,6 +94,36 @@ def write_particles(path, case: dict, pos, vel, radius, *, time=None, phase=None
             c = f.create_group("contacts")
             for k, v in contacts.items():
                 c.create_dataset(k, data=v)
+
+
+def roll_particles(path, cycles=6, transient=1, P=16, omega=0.005, A=2.0, Rb=14.0, nx=20, nz=20,
+                   phase_offset=0.0, times=None, cg=None):
+    """A disk of grains (lattice, d = 1) turning slowly as a rigid roll while the whole bed bounces.
+
+    r_i(t) = r0 + Rot(Ωt)(R_i − r0) + A sin t ẑ: oscillation velocity A ≫ roll velocity Ω·Rb,
+    as in a vibrated bed. The Lagrangian drift is Ω × (r − r0); so is the Eulerian mean
+    where the density is uniform.
+    """
+    W = H = ROLL_BOX
+    xs = np.arange(0.5, W, 1.0)
+    X, Z = np.meshgrid(xs, xs)
+    x0, z0 = W / 2, H / 2
+    sel = (X - x0) ** 2 + (Z - z0) ** 2 < Rb**2
+    X, Z = X[sel], Z[sel]
+    n = X.size
+    case = synth_case(W=W, H=H, gap=1.0, d=1.0, n=n, cycles=cycles, transient=transient, phases=P,
+                      nx=nx, nz=nz, cg=cg)
+    t = TWO_PI * np.arange(cycles * P) / P + phase_offset if times is None else np.asarray(times)
+    F = t.size
+    pos, vel = np.empty((F, n, 3)), np.empty((F, n, 3))
+    for k, tk in enumerate(t):
+        th = omega * tk
+        rx = math.cos(th) * (X - x0) - math.sin(th) * (Z - z0)
+        rz = math.sin(th) * (X - x0) + math.cos(th) * (Z - z0)
+        pos[k, :, 0], pos[k, :, 1], pos[k, :, 2] = x0 + rx, 0.5, z0 + rz + A * math.sin(tk)
+        vel[k, :, 0], vel[k, :, 1], vel[k, :, 2] = -omega * rz, 0.0, omega * rx + A * math.cos(tk)
+    write_particles(path, case, pos, vel, np.full(n, 0.5), time=t)
+    return case, n
 
 
 def lattice(W, H, a, d=None):

@@ -1,4 +1,4 @@
-"""Run the CLI as a user would, in a subprocess, and check its one-line errors; repository paths."""
+"""Run the CLI as a user would (in a subprocess) or in this process, check its one-line errors; repository paths."""
 import os
 import subprocess
 import sys
@@ -24,3 +24,29 @@ def assert_one_line_error(proc, *fragments):
     assert "Traceback" not in proc.stderr
     for frag in fragments:
         assert frag in lines[0], (frag, lines[0])
+
+
+def run_cli_here(*args, env=None) -> subprocess.CompletedProcess:
+    """`granconv ARGS` in this process (the same `granconv.cli.main`, no interpreter start-up): for
+    tests that need a stage's result, not the process contract (exit status and stderr of a fresh
+    interpreter: `run_cli`). `env` is set for the call and restored after it."""
+    import contextlib
+    import io
+
+    from granconv.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    saved = {k: os.environ.get(k) for k in (env or {})}
+    argv0 = sys.argv
+    try:
+        os.environ.update({k: str(v) for k, v in (env or {}).items()})
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as e:  # argparse: --help, or a bad option (one line, exit 2)
+                code = e.code if isinstance(e.code, int) else 1
+    finally:
+        sys.argv = argv0
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+    return subprocess.CompletedProcess(["granconv", *map(str, args)], code, out.getvalue(), err.getvalue())

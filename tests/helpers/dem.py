@@ -36,6 +36,14 @@ continuum = {T = 10.0, R = 0.5, nx = 28, nz = 40, cycles = 2, average_cycles = 1
 """
 
 
+def edited(text: str, replace=(), extra: str = "") -> str:
+    """`text` with each (old, new) replaced (each old must be there) and `extra` appended."""
+    for a, b in replace:
+        assert a in text, a
+        text = text.replace(a, b)
+    return text + extra
+
+
 def tiny_case(tmp: Path, frame="box", cycles=3, contacts="false", name=None) -> Path:
     """Write the tiny case (200 grains, a 15 × 20 mm box) as tmp/NAME.toml; returns its path."""
     p = tmp / f"{name or 'tiny_' + frame}.toml"
