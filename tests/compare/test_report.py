@@ -12,7 +12,7 @@ import pytest
 
 from granconv.case import case_config, validate
 
-from tests.helpers.cli import assert_one_line_error, run_cli
+from tests.helpers.cli import assert_one_line_error, run_cli, run_cli_here
 from tests.helpers.report import compared_case_dir
 from tests.helpers.synthetic_fields import continuum_grid, small_case, write_roll_bed
 
@@ -37,7 +37,7 @@ def rendered(tmp_path_factory):
         f.attrs["params_json"] = json.dumps({"c0_sq": 0.5, "mu": 0.1, "tau": 1.0, "nx": 12, "nz": 18})
         f.attrs["convergence"] = "periodic"
     out = base / "rep"
-    p = run_cli("report", root, "--out", out)
+    p = run_cli_here("report", root, "--out", out)
     return root, out, p
 
 
@@ -115,7 +115,7 @@ def test_report_escapes_artifact_text_and_keeps_same_named_cases_apart(tmp_path)
     cmp["rolls"]["dem"]["flow"]["middle"]["direction"] = evil
     (d1 / "compare.json").write_text(json.dumps(cmp))
     out = tmp_path / "rep"
-    p = run_cli("report", root, "--out", out)
+    p = run_cli_here("report", root, "--out", out)
     assert p.returncode == 0, p.stderr
     text = (out / "index.html").read_text()
     assert "<script>" not in text and "<b><script" not in text
