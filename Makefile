@@ -32,9 +32,10 @@ run:
 	@cat $(RUNDIR)/report/summary.txt
 
 # two workers (pytest-xdist): most tests wait on subprocesses (LIGGGHTS, stage CLIs); measured on this
-# 2-core machine, the default suite takes about half the serial wall time
+# 2-core machine, the default suite takes about half the serial wall time. --dist loadgroup keeps the
+# tests that read the one shared tiny DEM run (tests/conftest.py) on one worker: the run is made once
 test:
-	$(PYTEST) -m "not slow and not bench" -q -n 2
+	$(PYTEST) -m "not slow and not bench" -q -n 2 --dist loadgroup
 
 validate:
 	$(PYTEST) -m "slow" -q

@@ -1,29 +1,24 @@
-"""Coarse-graining a real (tiny) LIGGGHTS run written by `granconv dem`; needs LIGGGHTS."""
+"""Coarse-graining a real (tiny) LIGGGHTS run (the shared `tiny_dem_run`); needs LIGGGHTS."""
 import math
 
 import h5py
 import numpy as np
-import pytest
 
 from granconv.fields import read_fields
 
 from tests.helpers.cli import run_cli
-from tests.helpers.dem import tiny_case
 
 
-
-def test_cg_of_a_real_tiny_dem_run(tmp_path):
-    case = tiny_case(tmp_path, cycles=3, contacts="true")
-    run = tmp_path / "run"
-    proc = run_cli("dem", case, "--out", run, timeout=600)
+def test_cg_of_a_real_tiny_dem_run(tmp_path, tiny_dem_run):
+    _, _, particles, _ = tiny_dem_run  # 3 cycles, contacts recorded (tests/conftest.py)
+    fields = tmp_path / "fields.h5"
+    proc = run_cli("cg", particles, "--out", fields)
     assert proc.returncode == 0, proc.stderr
-    proc = run_cli("cg", run / "particles.h5", "--out", run / "fields.h5")
-    assert proc.returncode == 0, proc.stderr
-    with h5py.File(run / "particles.h5") as f:
+    with h5py.File(particles) as f:
         r = f["particles/all/radius"][:]
         gap = float(f["particles/all/box/edges/value"][0][1])
         hash_in = f.attrs["input_hash"]
-    fs = read_fields(run / "fields.h5")
+    fs = read_fields(fields)
     g = fs.grid
     volume = float(np.sum(4 / 3 * math.pi * r**3))
     assert abs(fs.get("cycle_mean", "rho").sum() * g.dx * g.dz * gap / volume - 1) < 1e-12
@@ -40,5 +35,5 @@ def test_cg_of_a_real_tiny_dem_run(tmp_path):
     pc = fs.get("cycle_mean", "p_c")
     assert np.max(pc) > 0 and np.all(pc[rho == 0] == 0)
     import xarray as xr
-    with xr.open_dataset(run / "fields.h5", engine="h5netcdf", group="cycle_mean") as ds:
+    with xr.open_dataset(fields, engine="h5netcdf", group="cycle_mean") as ds:
         assert ds["rho"].shape == (32, 32)

@@ -1,7 +1,7 @@
 """DEM stage: real (tiny) LIGGGHTS runs through the CLI, plus the pure pieces.
 
-Budget: well under 4 minutes on a loaded 2-core box (three ~5 s LIGGGHTS runs and a
-killed run with its rerun).
+Budget: well under 4 minutes on a loaded 2-core box (the lab-frame run here and the shared box-frame
+run of tests/conftest.py, ~5 s each, and killed runs with their reruns).
 """
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def test_missing_liggghts_explained(tmp_path):
 # ---------------------------------------------------------------- real runs
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, tiny_dem_run):
     """Two tiny real runs of the same case: lab frame (mesh walls moving) and box frame (mesh walls static).
 
     Both record contacts, so both use the same mesh walls and the same settled packing;
@@ -110,14 +110,11 @@ def runs(tmp_path_factory):
     """
     assert HAVE_LIGGGHTS, "LIGGGHTS not installed: run `make setup`"
     tmp = tmp_path_factory.mktemp("dem")
-    out = {}
-    for frame in ("lab", "box"):
-        case = tiny_case(tmp, frame=frame, contacts="true")
-        d = tmp / frame
-        proc = run_cli("dem", case, "--out", d, "--keep-dumps", timeout=300)
-        assert proc.returncode == 0, proc.stderr
-        out[frame] = (case, d, proc)
-    return out
+    case = tiny_case(tmp, frame="lab", contacts="true")
+    proc = run_cli("dem", case, "--out", tmp / "lab", "--keep-dumps", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    box_case, box, _, _ = tiny_dem_run  # the box-frame run of the same case, shared (tests/conftest.py)
+    return {"lab": (case, tmp / "lab", proc), "box": (box_case, box, None)}
 
 
 def test_particles_h5_layout_and_grain_count(runs):
@@ -307,19 +304,18 @@ def test_too_large_timestep_is_a_one_line_blow_up(tmp_path):
     assert not (tmp_path / "o" / "particles.h5").exists()
 
 
-def test_a_dem_case_runs_from_python_without_the_cli(tmp_path):
+def test_a_dem_case_runs_from_python_without_the_cli(tiny_dem_run):
     from dem_cases import DemStage, run_dem
     from granconv.artifacts import read_record
     from granconv.case import load_case
 
-    case = tiny_case(tmp_path, cycles=2)
-    messages = []
-    path = run_dem(case, tmp_path / "run", progress=False, log=messages.append)
-    assert path == tmp_path / "run" / "particles.h5"
+    case, run, path, messages = tiny_dem_run  # made by run_dem in the test process, no CLI
+    assert path == run / "particles.h5" and messages
     rec = read_record(path)
-    assert rec["stage"] == "dem" and rec["input_hash"] == DemStage(case, tmp_path / "run").input_hash()
+    assert rec["stage"] == "dem" and rec["input_hash"] == DemStage(case, run).input_hash()
     with h5py.File(path) as f:
         assert f["particles/all/position/value"].shape[1] == 200
-    assert (tmp_path / "run" / "case.toml").read_text() == case.read_text()
-    assert run_dem(load_case(case), tmp_path / "run", log=messages.append) == path  # a case dict, same case
-    assert "up to date" in messages[-1]
+    assert (run / "case.toml").read_text() == case.read_text()
+    again = []
+    assert run_dem(load_case(case), run, log=again.append) == path  # a case dict, same case
+    assert "up to date" in again[-1]

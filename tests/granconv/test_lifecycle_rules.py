@@ -24,9 +24,10 @@ def tree(d: Path) -> dict:
 @pytest.fixture
 def run_dir(tmp_path):
     """A compared run directory: case.toml, fields.h5, solution_A/B.h5 recording their model, compare.json."""
+    from compare.comparison.stage import compare_run
+
     d = roll_run_dir(tmp_path / "run", small_case(), model_attr=True)
-    p = run_cli("compare", d)
-    assert p.returncode == 0, p.stderr
+    compare_run(d, quiet=True)  # in this process: the tests are about what the CLI refuses afterwards
     return d
 
 
