@@ -27,7 +27,7 @@ from continuum.fv.convergence import ConvergenceJudge, Criteria, sample_stderr
 from continuum.fv.timeloop import integrate
 from continuum.fv.scheme import Scheme
 
-SOLVER_VERSION = "fv-muscl-mc-rusanov-ssprk3/1"
+SOLVER_VERSION = "fv-muscl-mc-rusanov-ssprk3/2"  # /2: phase_sample group (states at 2πk/N)
 UNIFORM_TOL = 1e-10  # relative horizontal non-uniformity below which a run "stayed horizontally uniform"
 
 
@@ -44,6 +44,7 @@ class Solution:
     final_state: np.ndarray | None = None
     convergence: dict = field(default_factory=dict)
     history: dict = field(default_factory=dict)
+    phase_sample: dict = field(default_factory=dict)  # states at the phases 2πk/N: sampled as the DEM is
 
     @property
     def converged(self) -> bool:
@@ -81,10 +82,10 @@ class Solution:
         write_grid(f, self.grid)
         for name, arr in self.cycle_mean.items():
             write_var(f, "cycle_mean", name, arr, stderr=self.cycle_mean_stderr.get(name))
-        ph = self.phase["phase"]
-        for name, arr in self.phase.items():
-            if name != "phase":
-                write_var(f, "phase", name, arr, phase=ph)
+        for group, fields in (("phase", self.phase), ("phase_sample", self.phase_sample)):
+            for name, arr in fields.items():
+                if name != "phase":
+                    write_var(f, group, name, arr, phase=fields["phase"])
         tt = self.snapshots["time"]
         for name, arr in self.snapshots.items():
             if name != "time":
@@ -222,14 +223,20 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
     verdict = judge.verdict()
     floor = float(case["cg"]["density_floor"])
     mean_U, phase_U, samples, kind, conv = _averaged(res, verdict, opts)
+    point_U = verdict.phase_points if opts.criteria.mode != "off" else res.points
     if column:
         widen = lambda a: np.repeat(a, grid.nx, axis=-1)  # noqa: E731
         res.U, res.snaps, mean_U, phase_U = widen(res.U), widen(res.snaps), widen(mean_U), widen(phase_U)
+        point_U = None if point_U is None else widen(point_U)
         samples = [widen(a) for a in samples]
     cm, div = _mean_fields(mean_U, grid, floor)
     stderr = sample_stderr(samples, kind, lambda U: _mean_fields(U, grid, floor)[0])
     ph = _fields_from_U(phase_U, grid, floor)
     ph["phase"] = (np.arange(nph) + 0.5) * 2 * math.pi / nph
+    pts = {}
+    if point_U is not None:
+        pts = _fields_from_U(point_U, grid, floor)
+        pts["phase"] = np.arange(nph) * 2 * math.pi / nph
     sn = _fields_from_U(res.snaps, grid, floor)
     sn["time"] = res.snap_t
 
@@ -246,7 +253,7 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
               "perturbation": c["perturbation"], "mean_density": float(d["mean_density"]),
               "density_floor": floor, "dt_fixed": dt_fixed, "solver": SOLVER_VERSION,
               "solved_as": "1D column (horizontally uniform periodic scene)" if column else "2D"}
-    return Solution(grid, cm, ph, sn, stats, params, stderr, res.U, conv, verdict.history)
+    return Solution(grid, cm, ph, sn, stats, params, stderr, res.U, conv, verdict.history, pts)
 
 
 def _averaged(res, verdict, opts: RunOptions):

@@ -34,12 +34,13 @@ from granconv.artifacts import open_artifact, write_text_atomic
 from granconv.errors import InputError
 from granconv.schema import MAX_CELLS
 
-GROUPS = ("cycle_mean", "phase", "drift", "snapshots")
+GROUPS = ("cycle_mean", "phase", "phase_sample", "drift", "snapshots")
 REQUIRED = {"cycle_mean": ("rho", "jx", "jz")}
 CONVENTIONS = "CF-1.10"
 PHASE_CONVENTION = ("coordinate = bin centre of omega t mod 2 pi; bin k covers phase_bounds[k] "
                     "= [centre - pi/N, centre + pi/N); fields.h5: one frame per bin per cycle sampled "
-                    "at the centre 2 pi k/N; solution: time mean over the bin")
+                    "at the centre 2 pi k/N; solution: /phase the time mean over the bin, /phase_sample the "
+                    "state at the centre 2 pi k/N (sampled as fields.h5 is)")
 # the paper unit of each kind of quantity, and its SI dimension as powers of (m, s)
 KINDS = {
     "fraction": ("solid volume fraction", 0, 0), "count": ("1", 0, 0), "angle": ("rad", 0, 0),
@@ -265,7 +266,7 @@ def write_var(f: h5py.File, group: str, name: str, data: np.ndarray, *,
     """Write one variable (and its standard error, linked as ancillary variable) into `group`."""
     if group not in GROUPS:
         raise ValueError(f"unknown field group {group!r}")
-    lead = {"phase": ("phase",), "snapshots": ("time",)}.get(group, ())
+    lead = {"phase": ("phase",), "phase_sample": ("phase",), "snapshots": ("time",)}.get(group, ())
     dims = lead + ("z", "x")
     data = np.asarray(data, dtype=np.float64)
     grid = f["grid"].attrs

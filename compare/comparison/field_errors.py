@@ -8,7 +8,8 @@ used). Per phase only the DEM's error is used (solutions carry no phase errors):
 fields carry it, else the cycle-mean error × √n_phase (a bin holds 1/n_phase of the
 samples). Reported per quantity: z_rms = rms of those z-scores, frac_within_2sigma, and
 rel_rms = ‖model − DEM‖/‖DEM‖ (the only measure when the DEM has no error bars).
-The solution is moved onto the DEM grid and phases first if they differ.
+The solution is moved onto the DEM grid and phases first if they differ; its point samples at the
+DEM's phases 2πk/N (/phase_sample) are used where it has them, its bin means otherwise.
 """
 from __future__ import annotations
 
@@ -83,7 +84,10 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
     if not (dem.has("phase", "rho") and sol.has("phase", "rho")):
         out["phase"] = None
         return out
-    pd, ps = dem.groups["phase"], sol.groups["phase"]
+    # the solution's states at the DEM's own sampling phases 2πk/N where it has them, else its bin means
+    pd = dem.groups["phase"]
+    ps = sol.groups["phase_sample"] if sol.has("phase_sample", "rho") else sol.groups["phase"]
+    out["phase_source"] = "phase_sample" if sol.has("phase_sample", "rho") else "phase (bin means)"
     nph = pd["phase"].size
     pm = {k: fourier_phase_interp(regrid(np.nan_to_num(ps[k]), sol.grid, dem.grid), ps["phase"], pd["phase"])
           for k in ("rho", "jx", "jz") if k in ps}

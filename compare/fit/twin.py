@@ -46,6 +46,12 @@ def bench_case(model: str, n: int, truth: dict, gamma=1.2, L=4.0, cycles=4) -> d
     return validate(raw)
 
 
+def dem_like_phase(sol) -> dict:
+    """The solution's phase-resolved fields sampled as a DEM run's are (the state at 2πk/N); the
+    bin means for a solution written before those samples existed."""
+    return sol.phase_sample or sol.phase
+
+
 def twin_file(path, case, model, noise=0.0, seed=0):
     from continuum.api import solve_case
     sol = solve_case(case, model)
@@ -56,14 +62,14 @@ def twin_file(path, case, model, noise=0.0, seed=0):
             a = np.asarray(sol.cycle_mean[name], float)
             err = None
             if noise:
-                pa = np.asarray(sol.phase[name], float)
+                pa = np.asarray(dem_like_phase(sol)[name], float)
                 s = noise * float(np.sqrt(np.mean(pa**2))) / np.sqrt(pa.shape[0])
                 err = np.full(a.shape, s)
                 a = a + s * rng.standard_normal(a.shape)
             write_var(f, "cycle_mean", name, a, stderr=err)
-        ph = sol.phase["phase"]
+        ph = dem_like_phase(sol)["phase"]
         for name in ("rho", "vx", "vz", "jx", "jz"):
-            a = np.asarray(sol.phase[name], float)
+            a = np.asarray(dem_like_phase(sol)[name], float)
             err = None
             if noise:
                 s = noise * float(np.sqrt(np.nanmean(a**2)))
@@ -82,8 +88,9 @@ def twin_stress(sol, case, model) -> dict:
     profile over b, bootstrap), not the solver. τ is the exception: it comes from the solution's
     own momentum balance with this stress (compare.fit.constitutive.stress_balance).
     """
-    rho = np.asarray(sol.phase["rho"], float)
-    vx, vz = (np.nan_to_num(np.asarray(sol.phase[n], float)) for n in ("vx", "vz"))
+    phase = dem_like_phase(sol)
+    rho = np.asarray(phase["rho"], float)
+    vx, vz = (np.nan_to_num(np.asarray(phase[n], float)) for n in ("vx", "vz"))
     decl = declaration(model)
     values = parameter_values(decl, case)
     P = decl.eos(np.ascontiguousarray(rho), decl.eos_parameters(values))[0]  # the model's own law
@@ -109,8 +116,8 @@ def constitutive_twin_file(path, case, model, noise=0.0, seed=0):
         write_grid(f, sol.grid)
         for name in ("rho", "jx", "jz"):
             write_var(f, "cycle_mean", name, np.asarray(sol.cycle_mean[name], float))
-        ph = sol.phase["phase"]
-        fields = {n: np.asarray(sol.phase[n], float) for n in ("rho", "vx", "vz")}
+        ph = dem_like_phase(sol)["phase"]
+        fields = {n: np.asarray(dem_like_phase(sol)[n], float) for n in ("rho", "vx", "vz")}
         for name, a in list(fields.items()) + list(st.items()):
             a, err = noisy(a) if name != "rho" else (a, None)
             write_var(f, "phase", name, a, stderr=err, phase=ph)

@@ -159,6 +159,7 @@ class Verdict:
     batch_periods: int = 0
     geweke_z: float = 0.0
     history: dict = field(default_factory=dict)
+    phase_points: np.ndarray | None = None  # states at the phases 2πk/N over the same window as `phase`
 
     def stderr(self, fields_of) -> dict:
         """Standard error of every field fields_of(U) gives: batch means, or |ΔC| of a periodic orbit."""
@@ -202,6 +203,8 @@ class ConvergenceJudge:
         self.nph = int(phase_bins)
         self.cycles = BlockStore(budget)
         self.phases = BlockStore(8)
+        self.points = BlockStore(8)
+        self.last_points = None
         self.circulation: list[float] = []
         self.centre_of_mass: list[float] = []
         self.periodic_history: list[float] = []
@@ -220,13 +223,17 @@ class ConvergenceJudge:
             return U[2]
         return stream_function(U[1], U[2], self.grid)[0]
 
-    def end_period(self, U_start, U_end, C, phase_bins, jmax: float) -> bool:
-        """Record period k (states at its ends, cycle mean C, phase bins); True when the run may stop."""
+    def end_period(self, U_start, U_end, C, phase_bins, jmax: float, phase_points=None) -> bool:
+        """Record period k (states at its ends, cycle mean C, phase bins and, optionally, the states at
+        the phases 2πk/N); True when the run may stop."""
         k = self.periods
         self.jmax = max(self.jmax, float(jmax), 1e-300)
         self.prev_C, self.last_C, self.last_phase = self.last_C, C.copy(), phase_bins.copy()
         self.cycles.add(k, C)
         self.phases.add(k, phase_bins)
+        if phase_points is not None:
+            self.last_points = phase_points.copy()
+            self.points.add(k, phase_points)
         self.periodic_history.append(self._periodic_residual(U_start, U_end, C))
         self.circulation.append(float(np.max(np.abs(self.flow(C)))) if self.grid.nx >= 2 else 0.0)
         z = self.grid.z[:, None]
@@ -309,11 +316,13 @@ class ConvergenceJudge:
         return {"met": bool(met), "residual": res, "k0": k0, "cut": cut, "tau": tau, "z": z,
                 "mean": mean, "batches": batches, "batch_periods": bp, "total": total}
 
-    def _phase_mean(self, k0: int):
-        full, pend = self.phases.since(k0)
+    def _phase_mean(self, k0: int, store=None, last=None):
+        """Mean of the phase-resolved record (`store`: bin means by default) over periods ≥ k0."""
+        store = self.phases if store is None else store
+        full, pend = store.since(k0)
         blocks = full + ([pend] if pend else [])
         if not blocks:
-            return self.last_phase, (self.periods - 1, self.periods)
+            return (self.last_phase if last is None else last), (self.periods - 1, self.periods)
         count = sum(b[1] for b in blocks)
         return sum(b[2] for b in blocks) / count, (int(blocks[0][0]), self.periods)
 
@@ -328,10 +337,12 @@ class ConvergenceJudge:
         st = self._stationary()
         if p_res < self.c.periodic_tol and self.prev_C is not None:
             return Verdict("periodic", p_res, p_res, st["residual"], n, (n - 1, n), (n - 1, n), self.last_C,
-                           self.last_phase, [self.prev_C, self.last_C], "period_change", history=hist)
+                           self.last_phase, [self.prev_C, self.last_C], "period_change", history=hist,
+                           phase_points=self.last_points)
         criterion = "stationary" if st["met"] else "none"
         residual = st["residual"] if st["met"] else math.nan
         phase, pwin = self._phase_mean(st["k0"])
+        points = self._phase_mean(st["k0"], self.points, self.last_points)[0] if self.last_points is not None else None
         kind = "batch_means" if len(st["batches"]) >= 2 else "none"
         return Verdict(criterion, residual, p_res, st["residual"], n, (st["k0"], n), pwin, st["mean"], phase,
-                       st["batches"], kind, st["k0"], st["tau"], st["batch_periods"], st["z"], hist)
+                       st["batches"], kind, st["k0"], st["tau"], st["batch_periods"], st["z"], hist, points)

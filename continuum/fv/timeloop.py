@@ -36,6 +36,7 @@ class RunResult:
     snaps: np.ndarray              # (nsnap, 3, nz, nx)
     stats: dict = field(default_factory=dict)
     periods: int = 0               # whole periods integrated
+    points: np.ndarray | None = None  # (nph, ...) states at the phases 2πk/N, mean over the averaging cycles
 
 
 class _Diagnostics:
@@ -142,6 +143,7 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     bins = np.zeros((nph,) + avg_shape)
     cyc = np.zeros((int(average_cycles),) + avg_shape)
     period_bins = np.zeros_like(bins)
+    points, period_points = np.zeros_like(bins), np.zeros_like(bins)  # point samples at phase 2πk/N (as DEM)
     snaps: deque = deque(maxlen=nph)
     bw = TWO_PI / nph
     U, t = np.array(U0, dtype=np.float64, copy=True), float(t0)
@@ -157,11 +159,14 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
                                           dt_fixed=dt_fixed, cfl_hard=cfl_hard,
                                           want_integral=judge is not None or e >= first_avg)
         jb = e % nph
+        kp = (jb + 1) % nph  # the edge reached is phase (jb + 1)·2π/N
         if judge is not None:
             period_bins[jb] = integral
+            period_points[kp] = scheme.averaged(U)
         if e >= first_avg:
             bins[jb] += integral
             cyc[(e - first_avg) // nph] += integral
+            points[kp] += scheme.averaged(U)
         jmax = max(jmax, diag.edge(U))
         snaps.append((t, U.copy()))
         if callback is not None:
@@ -173,7 +178,7 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
             if bar is not None:
                 bar.update(1)
             if judge is not None and judge.end_period(U_start, U, period_bins.sum(axis=0) / TWO_PI,
-                                                      period_bins / bw, jmax):
+                                                      period_bins / bw, jmax, phase_points=period_points):
                 break
             if accelerator is not None:
                 U = accelerator(U_start, U)
@@ -182,13 +187,14 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     if bar is not None:
         bar.close()
     bins /= bw * max(int(average_cycles), 1)
+    points /= max(int(average_cycles), 1)
     cyc /= TWO_PI
     st = diag.final(U, t, t0, _time.perf_counter() - wall0)
     if ledger is not None:
         st["energy_budget"] = ledger.series
     snap_t = np.array([s[0] for s in snaps])
     snap_U = np.array([s[1] for s in snaps]).reshape((-1,) + U0.shape)
-    return RunResult(U, t, bins, cyc, snap_t, snap_U, st, periods)
+    return RunResult(U, t, bins, cyc, snap_t, snap_U, st, periods, points)
 
 
 def _progress_bar(scheme, stepper, cycles):

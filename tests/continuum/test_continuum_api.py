@@ -36,6 +36,20 @@ def test_solve_case_shapes_and_stats(case):
     assert sol.cycle_mean["rho"].mean() == pytest.approx(case["derived"]["mean_density"], rel=1e-12)
 
 
+def test_phase_samples_are_the_states_at_the_dem_phases(case):
+    """/phase_sample holds the state at ωt = 2πk/N, as a DEM run samples it; /phase the bin means."""
+    sol = solve_case(case, "A", nx=24, nz=24, cycles=2, average_cycles=1,
+                     overrides={"continuum.phase_bins": 4, "continuum.converge": "off"})
+    ps, snaps = sol.phase_sample, sol.snapshots
+    assert np.allclose(ps["phase"], np.arange(4) * np.pi / 2) and ps["rho"].shape == (4, 24, 24)
+    # the snapshots are the states at the last period's bin edges: the same states, bit for bit
+    for t, rho in zip(snaps["time"], snaps["rho"]):
+        k = int(round(np.mod(t, 2 * np.pi) / (np.pi / 2))) % 4
+        assert np.array_equal(ps["rho"][k], rho)
+    # a bin mean lies between its two edge samples' neighbourhood: not equal to either (the flow moves)
+    assert not np.allclose(ps["rho"][1], sol.phase["rho"][0])
+
+
 def test_overrides_revalidated(case):
     c2 = apply_overrides(case, {"continuum.T": 12.0, "drive.gamma": 1.3})
     assert c2["continuum"]["T"] == 12.0 and c2["drive"]["gamma"] == 1.3
