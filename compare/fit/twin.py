@@ -62,14 +62,15 @@ def twin_file(path, case, model, noise=0.0, seed=0):
             a = np.asarray(sol.cycle_mean[name], float)
             err = None
             if noise:
-                pa = np.asarray(dem_like_phase(sol)[name], float)
+                pa = np.asarray(sol.phase[name], float)
                 s = noise * float(np.sqrt(np.mean(pa**2))) / np.sqrt(pa.shape[0])
                 err = np.full(a.shape, s)
                 a = a + s * rng.standard_normal(a.shape)
             write_var(f, "cycle_mean", name, a, stderr=err)
-        ph = dem_like_phase(sol)["phase"]
+        # the equation and forward twins keep the bin means (see docs/compare.md, "Twin experiments")
+        ph = sol.phase["phase"]
         for name in ("rho", "vx", "vz", "jx", "jz"):
-            a = np.asarray(dem_like_phase(sol)[name], float)
+            a = np.asarray(sol.phase[name], float)
             err = None
             if noise:
                 s = noise * float(np.sqrt(np.nanmean(a**2)))
