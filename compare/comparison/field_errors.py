@@ -1,7 +1,8 @@
 """Field errors of a model solution against DEM fields, in units of the DEM error bars.
 
 Compared quantities: ρ and v = j/ρ (cells with ρ ≥ floor in both), cycle-averaged and
-per phase bin. Each cycle-mean difference is divided by the joint standard error of that cell,
+per phase bin, and the granular temperature T_g where both carry it (a model with a temperature
+equation against the coarse-graining's kinetic T_g = tr σ_kin/2ρ). Each cycle-mean difference is divided by the joint standard error of that cell,
 √(σ_DEM² + σ_model²) (σ_v = √(σ_j² + v²σ_ρ²)/ρ; the model's σ is its own `<var>_stderr`, batch
 means or the period-to-period change, moved onto the DEM grid; `error_bars` says which were
 used). Per phase only the DEM's error is used (solutions carry no phase errors): the phase group's own *_stderr when the
@@ -81,13 +82,25 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
         sv = _v_err(rd, cmd[f"j{c}"], srho, e(cmd, f"j{c}"), floor)
         svm = _v_err(rm, mod[f"j{c}"], me.get("rho"), me.get(f"j{c}"), floor)
         out["cycle_mean"][f"v{c}"] = _stats(np.where(mask, vm, np.nan), np.where(mask, vd, np.nan), _joint(sv, svm))
+    if "T_g" in cmd and "T_g" in cms:
+        tm = regrid(np.nan_to_num(cms["T_g"], nan=0.0), sol.grid, dem.grid)
+        stm = regrid(np.nan_to_num(cms["T_g_stderr"]), sol.grid, dem.grid) if "T_g_stderr" in cms else None
+        out["cycle_mean"]["T_g"] = _stats(np.where(mask, tm, np.nan), np.where(mask, cmd["T_g"], np.nan),
+                                          _joint(e(cmd, "T_g"), stm))
     if not (dem.has("phase", "rho") and sol.has("phase", "rho")):
         out["phase"] = None
         return out
     # the solution's states at the DEM's own sampling phases 2πk/N where it has them, else its bin means
+    out["phase_source"] = "phase_sample" if sol.has("phase_sample", "rho") else "phase (bin means)"
+    out["phase"] = phase_errors(dem, sol, floor)
+    return out
+
+
+def phase_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
+    """Per phase bin: z-scores in the DEM's phase error bars and relative errors (see module text)."""
+    cmd = dem.groups["cycle_mean"]
     pd = dem.groups["phase"]
     ps = sol.groups["phase_sample"] if sol.has("phase_sample", "rho") else sol.groups["phase"]
-    out["phase_source"] = "phase_sample" if sol.has("phase_sample", "rho") else "phase (bin means)"
     nph = pd["phase"].size
     pm = {k: fourier_phase_interp(regrid(np.nan_to_num(ps[k]), sol.grid, dem.grid), ps["phase"], pd["phase"])
           for k in ("rho", "jx", "jz") if k in ps}
@@ -117,6 +130,11 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
         sv = None if sj is None else _v_err(prd, jd, s_rho, sj, floor)
         per_phase[f"v{c}"] = [_stats(np.where(pmask[k], vm[k], np.nan), np.where(pmask[k], vd[k], np.nan),
                                      None if sv is None else sv[k]) for k in range(nph)]
+    if "T_g" in pd and "T_g" in ps:
+        tm, st = fourier_phase_interp(regrid(np.nan_to_num(ps["T_g"]), sol.grid, dem.grid), ps["phase"], pd["phase"]), \
+            perr("T_g")
+        per_phase["T_g"] = [_stats(np.where(pmask[k], tm[k], np.nan), np.where(pmask[k], pd["T_g"][k], np.nan),
+                                   None if st is None else st[k]) for k in range(nph)]
     summary = {}
     for n, lst in per_phase.items():
         zs = [s["z_rms"] for s in lst if s["z_rms"] is not None]
@@ -126,5 +144,4 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
                       "rel_rms": float(np.sqrt(np.mean(np.square(rs)))) if rs else None,
                       "rel_rms_per_phase": [s["rel_rms"] for s in lst]}
     summary["error_bars"] = derived_err
-    out["phase"] = summary
-    return out
+    return summary

@@ -1,9 +1,11 @@
 """The compare stage: DEM fields against model solutions in one run directory → compare.json, compare.csv.
 
     from compare.comparison.stage import compare_run
+    compare_run("runs/tiny")                     # every model with a solution_<M>.h5 there
     compare_run("runs/tiny", models=("A", "B"))   # returns the compare.json record
 
-Needs CASE_DIR/case.toml, fields.h5 and solution_<M>.h5 per model (fit_<M>.json optional). Every
+Needs CASE_DIR/case.toml, fields.h5 and solution_<M>.h5 per model (fit_<M>.json optional; a model
+that declares no fitted constant is solved at the case's own parameters and fits do not apply). Every
 artifact must be what its name says (the stage and model it records) and belong to the case
 (compare.comparison.same_case); field errors in DEM error bars (compare.comparison.field_errors),
 rolls in all sources with the one roll finder (compare.comparison.rolls), matched roll by roll
@@ -31,7 +33,7 @@ from compare.comparison.run_dir import require, run_dir
 from compare.comparison.same_case import check_same_case
 from compare.comparison.summary import flat_row, verdict_table
 
-ALGO_VERSION = 7  # bump when the comparison changes, so older compare.json files count as stale
+ALGO_VERSION = 8  # bump when the comparison changes, so older compare.json files count as stale
 FIELD_STAGES = ("cg", "seeds")
 
 
@@ -42,6 +44,15 @@ def parse_models(text: str) -> tuple[str, ...]:
         raise InputError(f"--models = {text!r} is invalid; allowed: distinct names among {', '.join(known)}, "
                          "comma-separated")
     return ms
+
+
+def solved_models(rd: Path) -> tuple[str, ...]:
+    """The registered models with a solution_<M>.h5 in the run directory, in registry order."""
+    found = tuple(m for m in model_names() if (rd / f"solution_{m}.h5").exists())
+    if not found:
+        raise InputError(f"run dir {rd}: no solution_<M>.h5 for any model ({', '.join(model_names())}) "
+                         f"(made by: granconv solve A {rd}/case.toml --out {rd})")
+    return found
 
 
 def load_fit(p: Path, model: str, case: dict, fields_hash: str) -> dict:
@@ -89,13 +100,15 @@ def parameter_record(model: str, sol) -> dict:
     source = sol.attrs.get("parameter_source")
     decl = declarations().get(model)
     needs_fit = decl is not None and any(p.fitted for p in decl.PARAMETERS.values())
+    note = "" if needs_fit or decl is None else \
+        "no fitted constants: solved at the case's own (grain) parameters; fits do not apply"
     if source is None:  # written before the source was recorded (or by hand): nothing to go by
-        return {"source": "not recorded", "needs_fit": needs_fit, "judged": True, "flag": ""}
+        return {"source": "not recorded", "needs_fit": needs_fit, "judged": True, "flag": "", "note": note}
     source = str(source)
     judged = source == "fit" or not needs_fit
     flag = "" if judged else (f"solved at the case values ({source}), not at parameters fitted to the DEM: "
                               "rolls listed, not judged")
-    return {"source": source, "needs_fit": needs_fit, "judged": judged, "flag": flag}
+    return {"source": source, "needs_fit": needs_fit, "judged": judged, "flag": flag, "note": note}
 
 
 def with_joint_errors(rolls: dict, other, other_grid) -> dict:
@@ -118,9 +131,11 @@ class CompareStage(Stage):
     name = "compare"
     version = ALGO_VERSION
 
-    def __init__(self, run_dir_path, models=("A", "B"), *, log=None, quiet: bool = False):
+    def __init__(self, run_dir_path, models=None, *, log=None, quiet: bool = False):
+        """models: names, or None for every model solved in the run directory (`solved_models`)."""
         super().__init__(log=(lambda m: None) if quiet and log is None else log)
-        self.rd, self.models, self.quiet = Path(run_dir_path), tuple(models), quiet
+        self.rd, self.quiet = Path(run_dir_path), quiet
+        self.models = None if models is None else tuple(models)
 
     def outputs(self) -> list[Path]:
         return [self.rd / "compare.json", self.rd / "compare.csv"]
@@ -128,6 +143,8 @@ class CompareStage(Stage):
     def declare(self) -> Inputs:
         rd = run_dir(self.rd)
         self.case = load_case(require(rd, "case.toml"))
+        if self.models is None:
+            self.models = solved_models(rd)
         upstream = {"fields": require(rd, "fields.h5")}
         expect = {"fields": (FIELD_STAGES, None)}
         for m in self.models:
@@ -203,7 +220,7 @@ class CompareStage(Stage):
             print(f"granconv compare: wrote {self.outputs()[0]} and {self.outputs()[1]}")
 
 
-def compare_run(run_dir_path, models=("A", "B"), force: bool = False, quiet: bool = False) -> dict:
+def compare_run(run_dir_path, models=None, force: bool = False, quiet: bool = False) -> dict:
     """Compare the run directory's fields with each model's solution; returns the compare.json record."""
     run = CompareStage(run_dir_path, models, quiet=quiet).run(force=force, progress=False)
     return json.loads(run.outputs[0].read_text())

@@ -38,11 +38,16 @@ def flat_row(result: dict) -> dict:
             row[f"{m}_dominant_{sense}_distance"] = dm.get("distance")
             row[f"{m}_dominant_{sense}_d_height_over_bed"] = dm.get("d_height_over_bed")
         fe = result["field_errors"][m]
-        for q in ("rho", "vx", "vz"):
+        for q in ("rho", "vx", "vz", "T_g"):
+            if q not in fe["cycle_mean"]:
+                continue  # T_g: only a model with a temperature equation has one
             row[f"{m}_z_rms_{q}_mean"] = fe["cycle_mean"][q]["z_rms"]
             row[f"{m}_rel_rms_{q}_mean"] = fe["cycle_mean"][q]["rel_rms"]
             ph = fe["phase"] or {}
             row[f"{m}_z_rms_{q}_phase"] = (ph.get(q) or {}).get("z_rms")
+        ps = mt.get("parameters")
+        if ps is not None:
+            row[f"{m}_fits_apply"] = ps["needs_fit"]
         fit = result["fits"].get(m)
         if fit:
             for n, v in fit["best"].items():
@@ -74,6 +79,8 @@ def verdict_table(result: dict) -> str:
         par = (result["matches"].get(who) or {}).get("parameters") or {}
         if par.get("flag"):
             verdict += " " + par["flag"]
+        if par.get("note"):
+            verdict += f" ({par['note']})"
         n = f"{len(inbed)} ({rr['count']})"
         lines.append(f"{who.upper():6} {n:>18} {senses or '-':>8} "
                      f"{'-' if hb is None else f'{hb:.2f}':>6} {'-' if wd is None else f'{wd:.2f}':>7} "

@@ -26,7 +26,7 @@ from compare.report import plots
 from compare.report.inputs import Case, bench_rows, read_stability
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
-QUANTITIES = ("rho", "vx", "vz")
+QUANTITIES = ("rho", "vx", "vz", "T_g")  # T_g: models with a temperature equation only
 
 
 def fmt(v, nd=3) -> str:
@@ -84,6 +84,8 @@ def solution_info(sol, model: str) -> dict:
             err = (fit_vals.get(name) or {}).get("stderr") if source == "fit" else None
             shown.append(f"{name} = {_value_err(params[name], err)}")
     flags, details = [], []
+    if decl is not None and not any(p.fitted for p in decl.PARAMETERS.values()):
+        source += " (no fitted constants: the grains' own parameters; fits do not apply)"
     problems = _json_attr(a, "fit_problems", [])
     if source.startswith("case (fit"):
         flags.append("fit unusable")
@@ -149,9 +151,9 @@ def _field_error_rows(c: Case) -> list[list[str]]:
     for m in c.models:
         fe = c.cmp["field_errors"][m]
         cm, ph = fe["cycle_mean"], fe["phase"] or {}
-        rows.append([f"model {m}"] + [fmt(cm[q]["z_rms"]) for q in QUANTITIES] +
+        rows.append([f"model {m}"] + [fmt((cm.get(q) or {}).get("z_rms")) for q in QUANTITIES] +
                     [fmt((ph.get(q) or {}).get("z_rms")) for q in QUANTITIES] +
-                    [fmt(cm[q]["rel_rms"]) for q in QUANTITIES])
+                    [fmt((cm.get(q) or {}).get("rel_rms")) for q in QUANTITIES])
     return rows
 
 

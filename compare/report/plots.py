@@ -35,6 +35,7 @@ class _ModelColors(dict):
 
 SOURCE_COLOR = _ModelColors(SOURCE_COLOR)
 SOURCE_LABEL = _ModelLabels({"dem": "DEM"})
+MARKERS = ("s", "^", "D", "v", "P")  # models in name order
 SENSE_COLOR = {"ccw": "#ff7f0e", "cw": "#17becf"}
 
 
@@ -107,16 +108,31 @@ def _legend(fig):
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, bbox_to_anchor=(0.5, -0.04))
 
 
+def _temperature_panel(ax, fs, floor):
+    """Cycle-mean granular temperature T_g (cells with ρ ≥ floor) on its own scale; a note without one."""
+    cm = fs.groups["cycle_mean"]
+    if "T_g" not in cm:
+        ax.text(0.5, 0.5, "no granular temperature field\n(T is a constant of the model)", transform=ax.transAxes,
+                ha="center", va="center", color="grey")
+        return None
+    T = np.where(cm["rho"] >= floor, cm["T_g"], np.nan)
+    top = float(np.nanmax(T)) if np.isfinite(T).any() else 1.0
+    return _panel(ax, fs.grid, T, "magma", 0.0, top or 1.0)
+
+
 def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_height: float | None = None,
                     subtitles: dict | None = None):
-    """Per case: columns DEM | model A | model B; top row density + mean-flow streamlines + roll centres,
-    bottom row the stream function ψ. Each panel has its own colour scale and bar: a model whose
-    density overshoots (ρ > 1) must not flatten the DEM's 0–0.5 panel, nor strong model rolls its ψ."""
+    """Per case: columns DEM | model A | model B | …; top row density + mean-flow streamlines + roll centres,
+    then the stream function ψ, and the granular temperature T_g when a model has one. Each panel has its
+    own colour scale and bar: a model whose density overshoots (ρ > 1) must not flatten the DEM's 0–0.5
+    panel, nor strong model rolls its ψ."""
     plt.rcParams.update(STYLE)
     names = list(sources)
     g0 = sources[names[0]].grid
-    colw = 3.9
-    fig, axes = plt.subplots(2, len(names), figsize=(colw * len(names) + 0.4, 2 * colw * g0.height / g0.width * 0.86 + 1.3),
+    with_T = any("T_g" in sources[n].groups["cycle_mean"] for n in names[1:])
+    nrow, colw = 3 if with_T else 2, 3.9
+    fig, axes = plt.subplots(nrow, len(names), figsize=(colw * len(names) + 0.4,
+                                                        nrow * colw * g0.height / g0.width * 0.86 + 1.3),
                              squeeze=False, constrained_layout=True)
     for k, n in enumerate(names):
         fs = sources[n]
@@ -127,7 +143,12 @@ def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_he
         cb = fig.colorbar(im2, ax=ax2, shrink=0.85, pad=0.02, aspect=30)
         cb.set_label("stream function ψ of ⟨j⟩  [g²/ω³]")
         cb.formatter.set_powerlimits((-2, 3))
-        for a in (ax, ax2):
+        if with_T:
+            im3 = _temperature_panel(axes[2, k], fs, floor)
+            if im3 is not None:
+                fig.colorbar(im3, ax=axes[2, k], shrink=0.85, pad=0.02, aspect=30).set_label(
+                    "granular temperature T_g  [(g/ω)²]")
+        for a in axes[:, k]:
             a.set_xlim(0, fs.grid.width)
             a.set_ylim(0, fs.grid.height)
             a.set_xlabel("x  [g/ω²]")
@@ -149,7 +170,9 @@ def fig_rolls_vs_aspect(results: list[dict]):
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.6, 3.8), constrained_layout=True)
     ars = sorted({r["derived"]["aspect_ratio_bed"] for r in results})
     span = (max(ars) - min(ars)) if len(ars) > 1 else 0.3
-    offs = {"dem": 0.0, "A": -0.015 * span, "B": 0.015 * span}
+    models = sorted({m for res in results for m in res["models"]})
+    # the models either side of the DEM in name order: −1, +1, −2, +2, … × 1.5 % of the span
+    offs = {"dem": 0.0, **{m: 0.015 * span * (k // 2 + 1) * (1 if k % 2 else -1) for k, m in enumerate(models)}}
     seen = set()
     for res in results:
         ar = res["derived"]["aspect_ratio_bed"]
@@ -163,7 +186,8 @@ def fig_rolls_vs_aspect(results: list[dict]):
             name = SOURCE_LABEL.get(who, who) + ("" if judged else " (not judged)")
             lab = name if name not in seen else None
             seen.add(name)
-            kw = dict(fmt="o" if who == "dem" else ("s" if who == "A" else "^"), color=SOURCE_COLOR.get(who, "k"),
+            kw = dict(fmt="o" if who == "dem" else MARKERS[models.index(who) % len(MARKERS)],
+                      color=SOURCE_COLOR.get(who, "k"),
                       ms=5.5, capsize=2.5, elinewidth=1, mfc="white" if who != "dem" else SOURCE_COLOR["dem"],
                       mew=1.3, label=lab, alpha=1.0 if judged else 0.3)
             a1.errorbar(x, [r["height_over_bed"] for r in rr], yerr=[r["height_over_bed_err"] or 0 for r in rr], **kw)

@@ -12,7 +12,9 @@ per unit mass = T), τ = μ(∇v + ∇vᵀ − (∇·v)I) + λ(∇·v)I, q = −
 case's solid (volume) fraction; the disks' area fraction is ν = kν·ρ (kν from the slab geometry,
 `resolve`). Closures (σ = grain diameter, ρ/ν the disks' material density, g0 = χ):
 
-- Henderson (1975) g0 for disks:  g0(ν) = (1 − 7ν/16)/(1 − ν)²;
+- the contact value g0 of disks with jamming (Torquato, PRE 51, 3170 (1995), his 2D form):
+  Henderson's (1975) g0 = (1 − 7ν/16)/(1 − ν)² up to the freezing point ν_f = 0.69, then
+  g0(ν_f)(ν_c − ν_f)/(ν_c − ν), diverging at random close packing of disks ν_c = 0.82;
 - pressure (Jenkins & Richman, Phys. Fluids 28, 3485 (1985), 2D):  P = ρT[1 + (1 + e)ν g0];
 - shear viscosity  μ = (ρ/ν)σ√T·(√π/8)[1/g0 + 2ν + (1 + 8/π)ν² g0],
   bulk viscosity   λ = (ρ/ν)σ√T·(1 + e)ν² g0/√π,
@@ -79,6 +81,8 @@ PARAMETERS = {
 # indices into the parameter array p
 E, EW, SIGMA, KNU, LCAP = 0, 1, 2, 3, 4
 SQRT_PI = math.sqrt(math.pi)
+NU_F, NU_C = 0.69, 0.82  # disks: freezing and random close packing (Torquato 1995)
+G0_F = (1.0 - 7.0 / 16.0 * NU_F) / ((1.0 - NU_F) * (1.0 - NU_F))  # Henderson's g0 at ν_f
 
 
 def area_fraction_per_density(case: dict) -> float:
@@ -129,8 +133,8 @@ def body_force(t: float, gamma: float) -> tuple[float, float]:
 
 
 def rho_max(values: dict) -> float:
-    """Close packing of the law: ν = 1 (g0 diverges)."""
-    return 1.0 / values["area_fraction_per_density"]
+    """Random close packing of the law: ν = ν_c (g0 diverges)."""
+    return NU_C / values["area_fraction_per_density"]
 
 
 def resolution(model, width: float, height: float) -> tuple[int, int]:
@@ -151,14 +155,19 @@ def temperature_floor(values: dict) -> float:
 
 @numba.njit(cache=True)
 def g0(nu):
-    """Henderson's contact value for hard disks, (1 − 7ν/16)/(1 − ν)²."""
-    return (1.0 - 7.0 / 16.0 * nu) / ((1.0 - nu) * (1.0 - nu))
+    """Contact value of disks: Henderson's up to ν_f, then ∝ 1/(ν_c − ν) (Torquato 1995); branch-free,
+    so that it takes arrays as well as numbers: H(min(ν, ν_f))·(ν_c − ν_f)/(ν_c − max(ν, ν_f))."""
+    lo = np.minimum(nu, NU_F)
+    return (1.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo)) * (NU_C - NU_F) / (NU_C - np.maximum(nu, NU_F))
 
 
 @numba.njit(cache=True)
 def g0_slope(nu):
-    """dg0/dν = (2 − 7/16 − 7ν/16)/(1 − ν)³."""
-    return (2.0 - 7.0 / 16.0 - 7.0 / 16.0 * nu) / ((1.0 - nu) * (1.0 - nu) * (1.0 - nu))
+    """dg0/dν: (2 − 7/16 − 7ν/16)/(1 − ν)³ below ν_f, g0(ν_f)(ν_c − ν_f)/(ν_c − ν)² above."""
+    below = (nu <= NU_F) * 1.0
+    lo, hi = np.minimum(nu, NU_F), np.maximum(nu, NU_F)
+    return (below * (2.0 - 7.0 / 16.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo) * (1.0 - lo))
+            + (1.0 - below) * G0_F * (NU_C - NU_F) / ((NU_C - hi) * (NU_C - hi)))
 
 
 @numba.njit(cache=True)
@@ -217,6 +226,6 @@ def haff_time(rho: float, T0: float, values: dict) -> float:
 
 def check_initial(rho: np.ndarray, values: dict) -> None:
     top = float(np.max(rho)) * values["area_fraction_per_density"]
-    if top >= 1.0:
+    if top >= NU_C:
         raise InputError(f"{SECTION}.T_initial = {values['T_initial']:g} is invalid for this fill: the bed at rest "
-                         f"reaches area fraction {top:.4g} >= 1; allowed: a larger T_initial")
+                         f"reaches area fraction {top:.4g} >= {NU_C}; allowed: a larger T_initial")

@@ -84,7 +84,7 @@ def test_bad_input_one_line(run_dir, what):
     if what == "missing":
         (d / "solution_B.h5").unlink()
         before.pop("solution_B.h5")
-        assert_one_line_error(run_cli("compare", d), "solution_B.h5", "missing")
+        assert_one_line_error(run_cli("compare", d, "--models", "A,B"), "solution_B.h5", "missing")
     elif what == "other_case":
         other = small_case(drive={"gamma": 2.0})
         write_roll_bed(d / "solution_A.h5", other, continuum_grid(other), stage="solve")

@@ -45,6 +45,19 @@ def test_closures_limits_and_derivatives():
     assert abs(mu4 / mu1 - 2) < 1e-12 and abs(k4 / k1 - 2) < 1e-12 and abs(lam4 / lam1 - 2) < 1e-12
 
 
+def test_contact_value_jams_at_random_close_packing():
+    decl = declaration("C")
+    nf, nc = decl.NU_F, decl.NU_C
+    assert (nf, nc) == (0.69, 0.82)  # Torquato 1995, disks: freezing, random close packing
+    assert abs(decl.g0(nf + 1e-12) / decl.g0(nf) - 1) < 1e-9  # continuous at freezing
+    assert decl.g0(nf + 1e-3) > decl.g0(nf) and decl.g0(nc - 1e-6) > 1e4 * decl.g0(0.5)
+    for nu in (0.3, 0.75, 0.81):
+        h = 1e-7
+        fd = (decl.g0(nu + h) - decl.g0(nu - h)) / (2 * h)
+        assert abs(decl.g0_slope(nu) / fd - 1) < 1e-6, nu
+    assert abs(decl.rho_max({"area_fraction_per_density": 1.79}) * 1.79 - nc) < 1e-15
+
+
 def test_parameters_come_from_the_grains(tiny_case):
     case = {**tiny_case, "grains": {**tiny_case["grains"], "restitution": 0.7, "wall_restitution": 0.6}}
     m = get_model("C", case)

@@ -420,7 +420,7 @@ def test_fit_unknown_model(sb):
 
 def test_compare_missing_stage(sb):
     d = write_run_dir(sb, skip="solution_B.h5")
-    sb.check(["compare", d], "solution_B.h5", allowed=sb.run)
+    sb.check(["compare", d, "--models", "A,B"], "solution_B.h5", allowed=sb.run)
 
 
 def test_compare_solution_from_another_case(sb):
