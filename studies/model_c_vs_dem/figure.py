@@ -1,5 +1,5 @@
 """Model C against the DEM of one case: the contact value the DEM measures against the closure's g0(ν),
-and the laterally averaged ρ, T_g, v_z profiles of both (1σ error bars: the DEM's seed-combined stderr,
+the stress share of enduring contacts, and the laterally averaged ρ, T_g profiles of both (1σ error bars: the DEM's seed-combined stderr,
 the solution's own from its convergence criterion).
 
     python studies/model_c_vs_dem/figure.py CASE_DIR OUT.png [--json OUT.json]
@@ -34,7 +34,7 @@ def contact_value(fs, knu: float, e: float) -> dict:
     r, T, pc, pk = (np.asarray(ph[k], float) for k in ("rho", "T_g", "p_c", "p_kin"))
     ok = (r > 0.05) & np.isfinite(T) & (T > 0) & np.isfinite(pc)
     nu, geff, ratio = knu * r[ok], pc[ok] / ((1 + e) * knu * r[ok] * r[ok] * T[ok]), pc[ok] / pk[ok]
-    out = {"nu": [], "median": [], "lo": [], "hi": [], "n": [], "ratio_median": []}
+    out = {"nu": [], "median": [], "lo": [], "hi": [], "n": [], "ratio_median": [], "ratio_lo": [], "ratio_hi": []}
     for lo in NU_BINS[:-1]:
         s = (nu >= lo) & (nu < lo + 0.05)
         if s.sum() < 5:
@@ -45,6 +45,8 @@ def contact_value(fs, knu: float, e: float) -> dict:
         out["hi"].append(float(np.percentile(geff[s], 84)))
         out["n"].append(int(s.sum()))
         out["ratio_median"].append(float(np.median(ratio[s])))
+        out["ratio_lo"].append(float(np.percentile(ratio[s], 16)))
+        out["ratio_hi"].append(float(np.percentile(ratio[s], 84)))
     out["cells"] = int(ok.sum())
     out["cells_beyond_nu_c"] = int(np.sum(nu >= declaration("C").NU_C))
     return out
@@ -68,30 +70,6 @@ def profile(fs, name: str, floor: float):
     return fs.grid.z, mean, err
 
 
-def row_profile(fs, floor: float, z_lo: float, z_hi: float):
-    """v_z(x) averaged over the rows z_lo ≤ z ≤ z_hi (the bed's middle), and its 1σ."""
-    cm = fs.groups["cycle_mean"]
-    rho = np.asarray(cm["rho"], float)
-    rows = (fs.grid.z >= z_lo) & (fs.grid.z <= z_hi)
-    vz = velocity(rho, cm["jz"], floor)[rows]
-    se = cm.get("jz_stderr")
-    err = None if se is None else np.sqrt(np.sum((np.asarray(se, float)[rows] / rho[rows]) ** 2, axis=0)) / rows.sum()
-    return fs.grid.x, np.nanmean(vz, axis=0), err
-
-
-def _vz_panel(ax, sources, floor, z_lo, z_hi):
-    for who, (fs, style) in sources.items():
-        x, mean, err = row_profile(fs, floor, z_lo, z_hi)
-        ax.plot(x, mean, style["ls"], color=style["color"], lw=1.5, label=who)
-        if err is not None:
-            ax.fill_between(x, mean - err, mean + err, color=style["color"], alpha=0.3, lw=0)
-    ax.axhline(0, color="grey", lw=0.6)
-    ax.set_xlabel("x  [g/ω²]")
-    ax.set_ylabel("mean vertical velocity v_z  [g/ω]")
-    ax.set_title(f"(d) v_z across the bed, rows z = {z_lo:.0f}–{z_hi:.0f}", fontsize=9.5)
-    ax.legend(frameon=False, fontsize=7.5)
-
-
 def _g0_panel(ax, g, e):
     decl = declaration("C")
     nus = np.linspace(0.01, decl.NU_C - 2e-3, 400)
@@ -111,8 +89,42 @@ def _g0_panel(ax, g, e):
     ax.set_ylabel("contact value g0")
     ax.set_ylim(0.5, 1e4)
     ax.set_xlim(0, 0.92)
-    ax.set_title("(a) pressure law: collisional stress measured in the DEM", fontsize=9.5)
+    ax.set_title("(a) contact value measured in the DEM vs the closure", fontsize=9.5)
     ax.legend(frameon=False, fontsize=7.5, loc="upper left")
+
+
+def jammed_over_cycle(fs, knu: float) -> dict:
+    """Per phase bin: the share of the bed's cells (ρ > 0.05) at ν ≥ ν_c, and their median T_g."""
+    ph = fs.groups["phase"]
+    r, T = np.asarray(ph["rho"], float), np.asarray(ph["T_g"], float)
+    nu_c = declaration("C").NU_C
+    share, tj, tf = [], [], []
+    for k in range(r.shape[0]):
+        bed = r[k] > 0.05
+        jam = bed & (knu * r[k] >= nu_c)
+        share.append(float(jam.sum() / max(bed.sum(), 1)))
+        tj.append(float(np.nanmedian(T[k][jam])) if jam.any() else float("nan"))
+        tf.append(float(np.nanmedian(T[k][bed & ~jam])))
+    return {"phase": [float(x) for x in np.asarray(ph["phase"], float)], "share": share, "T_jammed": tj,
+            "T_rest": tf}
+
+
+def _jammed_panel(ax, j):
+    """When in the cycle the DEM's bed is beyond the closure's ν_c, and how cold it is there."""
+    ph = np.array(j["phase"]) / (2 * np.pi)
+    ax.plot(ph, j["share"], "o-", color="k", ms=4, label="share of bed cells at ν ≥ ν_c")
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("phase  t ω / 2π")
+    ax.set_ylabel("share of the bed beyond ν_c")
+    a2 = ax.twinx()
+    a2.semilogy(ph, j["T_jammed"], "s--", color="tab:purple", ms=4, label="median T_g there")
+    a2.semilogy(ph, j["T_rest"], "^:", color="tab:orange", ms=4, label="median T_g, rest of the bed")
+    a2.set_ylabel("T_g  [(g/ω)²]")
+    a2.spines["right"].set_visible(True)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, frameon=False, fontsize=7.5, loc="upper right", bbox_to_anchor=(0.86, 1.0))
+    ax.set_title("(b) DEM bed beyond random close packing of disks", fontsize=9.5)
 
 
 def _profile_panel(ax, sources, name, floor, label, tag):
@@ -129,6 +141,10 @@ def _profile_panel(ax, sources, name, floor, label, tag):
     ax.legend(frameon=False, fontsize=7.5)
 
 
+def fs_height(fs) -> float:
+    return float(fs.grid.height)
+
+
 def make_figure(case_dir: Path, out: Path) -> dict:
     case = load_case(case_dir / "case.toml")
     m = get_model("C", case)
@@ -141,20 +157,22 @@ def make_figure(case_dir: Path, out: Path) -> dict:
     if sol_path.exists():
         sources["model C"] = (read_fields(sol_path, "solution C"), {"color": "tab:green", "ls": "--"})
     plt.rcParams.update({"font.size": 9, "axes.spines.top": False, "axes.spines.right": False})
-    fig, axes = plt.subplots(1, 4, figsize=(15, 4.2), constrained_layout=True,
+    fig, axes = plt.subplots(1, 4, figsize=(16.5, 4.4), constrained_layout=True,
                              gridspec_kw={"width_ratios": [1.5, 1, 1, 1]})
     _g0_panel(axes[0], g, e)
-    _profile_panel(axes[1], sources, "rho", floor, "solid fraction ρ", "b")
-    _profile_panel(axes[2], sources, "T_g", floor, "granular temperature T_g  [(g/ω)²]", "c")
-    bed = float(case["derived"]["bed_height_mm"]) * 1e-3 / float(case["derived"]["unit_length_m"])
-    _vz_panel(axes[3], sources, floor, bed / 3, 2 * bed / 3)
-    axes[1].axvline(declaration("C").NU_C / knu, color="tab:green", ls=":", lw=0.8)
-    fig.suptitle(f"{case['name']}: model C at the grains' own parameters (e = {e:g}, e_w = "
+    jam = jammed_over_cycle(dem, knu)
+    _jammed_panel(axes[1], jam)
+    _profile_panel(axes[2], sources, "rho", floor, "solid fraction ρ", "c")
+    _profile_panel(axes[3], sources, "T_g", floor, "granular temperature T_g  [(g/ω)²]", "d")
+    axes[2].axvline(declaration("C").NU_C / knu, color="tab:green", ls=":", lw=0.8)
+    axes[2].text(declaration("C").NU_C / knu, 0.02 * fs_height(dem), " ν_c", color="tab:green", fontsize=8)
+    fig.suptitle(f"{case['name']}: DEM (seeds combined) against model C's closures at the grains' own parameters "
+                 f"(e = {e:g}, e_w = "
                  f"{m.values['wall_restitution']:g}, σ = {m.values['diameter']:.3g} g/ω², kν = {knu:.3g}), no fit",
                  fontsize=10.5)
     fig.savefig(out, dpi=140, facecolor="white")
     plt.close(fig)
-    return {"contact_value": g, "solution": sol_path.exists()}
+    return {"contact_value": g, "jammed": jam, "solution": sol_path.exists()}
 
 
 def main(argv=None) -> int:
