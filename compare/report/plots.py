@@ -112,7 +112,7 @@ def _temperature_panel(ax, fs, floor):
     """Cycle-mean granular temperature T_g (cells with ρ ≥ floor) on its own scale; a note without one."""
     cm = fs.groups["cycle_mean"]
     if "T_g" not in cm:
-        ax.text(0.5, 0.5, "no granular temperature field\n(T is a constant of the model)", transform=ax.transAxes,
+        ax.text(0.5, 0.5, "no granular temperature field\n(no temperature equation)", transform=ax.transAxes,
                 ha="center", va="center", color="grey")
         return None
     T = np.where(cm["rho"] >= floor, cm["T_g"], np.nan)

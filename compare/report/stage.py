@@ -18,7 +18,7 @@ from granconv.stage import Inputs, Stage, Writer
 
 from compare.comparison.run_dir import case_dirs, require
 
-REPORT_VERSION = 3
+REPORT_VERSION = 4
 ROOT = Path(__file__).resolve().parents[2]
 # the repository's docs/ in a checkout; in an installed wheel the copy packaged beside this module
 DOCS = ROOT / "docs" if (ROOT / "docs" / "bench").is_dir() else Path(__file__).resolve().parent / "docs"

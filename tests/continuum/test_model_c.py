@@ -120,8 +120,8 @@ def test_imex_is_refused_and_numpy_backend_too(tiny_case):
 
 def test_solve_case_gives_temperature_fields(tiny_case):
     from continuum.api import solve_case
-    # elastic grains: a dissipative bed at Γ < 1 cools and compresses towards close packing, where the run
-    # stops (docs/model_c.md, "What is not done"); the plumbing is tested on a bed that keeps its temperature
+    # elastic grains: a dissipative bed at Γ < 1 cools and jams at random close packing, where the explicit
+    # step stalls (docs/model_c.md, "Model C against the DEM"); the plumbing is tested on a bed that keeps its T
     sol = solve_case(tiny_case, "C", overrides={"grains.restitution": 1.0, "grains.wall_restitution": 1.0},
                      nx=8, nz=12, cycles=1, average_cycles=1)
     T = sol.cycle_mean["T_g"]
