@@ -126,16 +126,26 @@ def run_killed(cmd: list[str], out: Path, stage: str, arg, env: dict, timeout: f
     return None
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of every waited-for child process so far: the sweeps and all they started."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def check_killed_sweep_identical(tmp_path: Path, case: str, n_kills: int, seed: int, timeout: float) -> None:
     from dem_cases.params import plan
     from granconv.case import load_case
 
     sweep = write_sweep(tmp_path, case)
+    cpu0 = _children_cpu()
     env = {**os.environ, **ONE_THREAD, **frozen_code(tmp_path / "code")}
     out, ref = tmp_path / "run", tmp_path / "reference"
     r = subprocess.run(sweep_cmd(sweep, out), env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, r.stdout + r.stderr
     out.rename(ref)
+    cpu_ref = _children_cpu() - cpu0
     p = plan(load_case(tmp_path / "tiny.toml"))
     landed = []
     for stage, arg in kill_points(n_kills, p.pre_steps + p.vib_steps, random.Random(seed)):
@@ -144,6 +154,9 @@ def check_killed_sweep_identical(tmp_path: Path, case: str, n_kills: int, seed: 
             landed.append((stage, round(arg, 2), at))
     r = subprocess.run(sweep_cmd(sweep, out), env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, r.stdout + r.stderr
+    cpu = _children_cpu() - cpu0 - cpu_ref
+    print(f"CPU: uninterrupted sweep {cpu_ref:.1f} s, {len(landed)} killed attempts and the final run {cpu:.1f} s "
+          f"(ratio {cpu / cpu_ref:.2f}); load average {os.getloadavg()[0]:.1f}")
     print(f"{len(landed)} kills (kill point → stages running then):", *landed, sep="\n  ")
     assert len(landed) == n_kills, f"only {len(landed)} of {n_kills} kill points were reached: {landed}"
     diff = differences(ref, out)
