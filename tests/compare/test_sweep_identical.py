@@ -61,14 +61,20 @@ def sweep_cmd(sweep: Path, out: Path) -> list[str]:
 
 def running(out: Path) -> list[str]:
     """The stages whose task is running now (their .started markers; the report's is in OUT/.sweep)."""
-    return sorted(p.name.removesuffix(".started") for p in out.rglob(".sweep/*.started"))
+    for _ in range(5):  # a directory may vanish between listing and looking (a case's scratch, dask's)
+        try:
+            found = [*out.glob(".sweep/*.started"), *out.glob("*/.sweep/*.started")]
+            return sorted(p.name.removesuffix(".started") for p in found)
+        except FileNotFoundError:
+            continue
+    return []
 
 
 def _dem_step(out: Path) -> int:
     from dem_cases.runner import _THERMO
 
-    steps = [0]
-    for log in out.glob("*/dem/log.liggghts"):
+    steps = [0]  # the DEM works in CASE_DIR/dem/ on a resume, else in a hidden CASE_DIR/.dem.<hash12>.work/
+    for log in [*out.glob("*/dem/log.liggghts"), *out.glob("*/.dem.*.work/log.liggghts")]:
         try:
             lines = log.read_text(errors="replace").splitlines()[-40:]
         except OSError:

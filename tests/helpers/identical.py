@@ -42,12 +42,14 @@ HTML_CLOCK = re.compile(rb'generated \d{4}-\d\d-\d\d \d\d:\d\d UTC|<td class="cl
 
 def frozen_code(snap: Path) -> dict:
     """A copy of the packages outside git, first on PYTHONPATH: every process of both runs is the same code
-    with the same recorded code version, however the tree moves meanwhile. The environment to use."""
+    with the same recorded code version, however the tree moves meanwhile. The numba caches come along
+    (copied with their sources' times, numba's staleness check): no kernel is compiled again. The
+    environment to use."""
     import shutil
 
     root = Path(__file__).resolve().parents[2]
     for pkg in ("granconv", "dem_cases", "coarse_grain", "continuum", "compare"):
-        shutil.copytree(root / pkg, snap / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nb[ic]"))
+        shutil.copytree(root / pkg, snap / pkg, ignore=shutil.ignore_patterns("*.pyc"))
     return {"PYTHONPATH": str(snap)}
 
 
