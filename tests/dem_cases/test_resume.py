@@ -92,9 +92,9 @@ def check_resume_identical(tmp_path: Path, text: str, n_kills: int, seed: int) -
 
     case = tmp_path / "case.toml"
     case.write_text(text)
-    ref = tmp_path / "uninterrupted"
-    r = run_cli("dem", case, "--out", ref, "--quiet", timeout=900)
-    assert r.returncode == 0, r.stderr
+    ref = tmp_path / "uninterrupted"  # runs beside the killed attempts: the same CPU, less wall time
+    ref_run = subprocess.Popen([sys.executable, "-m", "granconv.cli", "dem", str(case), "--out", str(ref), "--quiet"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     p = plan(load_case(case))
     out = tmp_path / "killed"
     kills = 0
@@ -103,6 +103,7 @@ def check_resume_identical(tmp_path: Path, text: str, n_kills: int, seed: int) -
         assert not (out / "particles.h5").exists()
     r = run_cli("dem", case, "--out", out, "--quiet", timeout=900)
     assert r.returncode == 0, r.stderr
+    assert ref_run.wait(timeout=900) == 0, ref_run.stderr.read()
     print(f"{kills} kills")
     assert kills >= n_kills - (n_kills >= 3), f"only {kills} of {n_kills} kill points were reached"  # the ingest may be too quick
     a, b = datasets(ref / "particles.h5"), datasets(out / "particles.h5")
