@@ -10,8 +10,10 @@ there). Kill points: a random moment of each stage in turn, measured from when t
 started (its `.sweep/STAGE.started` marker) or, for the DEM, from the live LIGGGHTS step; where each
 kill landed is printed (the stages running at that moment).
 
-Default suite: 2 kill points on a smaller bed and grids. Slow (`make validate`): the issue's tiny
-case, 12 kill points over all stages.
+Both slow (`make validate`): 2 kill points on a smaller bed and grids (about 100 s of CPU for the
+uninterrupted sweep alone, too dear for the default suite), and the issue's tiny case with 12 kill
+points over all stages. The sweep's kill-and-resume machinery at default-suite cost:
+tests/compare/test_sweep_engine.py (stand-in stages).
 """
 from __future__ import annotations
 
@@ -169,6 +171,7 @@ def check_killed_sweep_identical(tmp_path: Path, case: str, n_kills: int, seed: 
     assert not diff, f"after {len(landed)} kills these differ from the uninterrupted sweep: {diff}"
 
 
+@pytest.mark.slow  # a real sweep costs about 100 s of CPU before any kill (measured: docs/reliability.md)
 def test_sweep_killed_twice_is_identical(tmp_path):
     check_killed_sweep_identical(tmp_path, SMALL, n_kills=2, seed=14, timeout=1800)
 
