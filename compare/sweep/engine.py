@@ -392,8 +392,10 @@ def _stage_spec(sweep: Sweep, cdir: Path, name: str, task: str, keep_dumps: bool
     if sweep.options.get(stage):
         spec["extra_args"] = spec.get("extra_args", []) + sweep.options[stage]
         spec["options"] = {**spec["options"], "args": sweep.options[stage]}
-    if stage == "compare":  # the fits are read too when the sweep makes them
-        spec["inputs"] = STAGES["compare"][1] + [f"{s}.json" for s in ("fit_A", "fit_B") if s in sweep.stages]
+    if stage == "compare":  # the solutions and fits it reads: those the sweep makes
+        solves = [f"solution_{s.split('_', 1)[1]}.h5" for s in sweep.stages if s.startswith("solve_")]
+        spec["inputs"] = (STAGES["compare"][1] + solves
+                          + [f"{s}.json" for s in sweep.stages if s.startswith("fit_")])
     return spec
 
 

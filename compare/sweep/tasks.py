@@ -60,7 +60,7 @@ STAGES = {
               ["case.toml", "fields.h5"], ["fit_A.json"]),
     "fit_B": (["fit", "B", "fields.h5", "--case", "case.toml", "--out", "fit_B.json"],
               ["case.toml", "fields.h5"], ["fit_B.json"]),
-    "compare": (["compare", "{dir}"], ["case.toml", "fields.h5", "solution_A.h5", "solution_B.h5"],
+    "compare": (["compare", "{dir}"], ["case.toml", "fields.h5"],  # + the solutions the sweep makes (engine)
                 ["compare.json", "compare.csv"]),
 }
 # upstream stages whose outputs a stage reads (only those selected in the sweep count)
