@@ -112,8 +112,8 @@ def _reached(out: Path, stage: str, arg, since: dict) -> bool:
 def run_killed(cmd: list[str], out: Path, stage: str, arg, env: dict, timeout: float) -> list[str] | None:
     """Start the sweep; SIGKILL its whole process group at the kill point. The stages that were running
     when it was killed, or None if it finished first."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                            env=env, cwd=ROOT)
+    with open(out.parent / "attempts.log", "ab") as log:  # each attempt's own lines, for a failure's reason
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=ROOT)
     since, t0 = {}, time.monotonic()
     while proc.poll() is None and time.monotonic() - t0 < timeout:
         if _reached(out, stage, arg, since):
@@ -130,7 +130,7 @@ def run_killed(cmd: list[str], out: Path, stage: str, arg, env: dict, timeout: f
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGKILL)
         raise AssertionError(f"the sweep neither reached kill point {stage} {arg} nor ended in {timeout} s")
-    assert proc.returncode == 0
+    assert proc.returncode == 0, (out.parent / "attempts.log").read_text()[-3000:]
     return None
 
 
