@@ -279,9 +279,11 @@ def _classify(res: dict, rc: int, body: str, query: Query, h: str | None, log_pa
         bad = next((o for o in query.outputs if not complete(o)), None)
         if bad is not None:
             return {**res, "status": "failed", "reason": f"exit 0 but {bad.name} missing or incomplete"}
-        if h is not None and stored_hash(query.outputs[0]) != h:
+        got = stored_hash(query.outputs[0])
+        if h is not None and got != h:
             return {**res, "status": "failed", "reason": f"exit 0 but {query.outputs[0].name} was not made from "
-                                                         "the inputs the stage declared"}
+                                                         f"the inputs the stage declared (it carries input hash "
+                                                         f"{str(got)[:12]}, the stage declared {h[:12]})"}
         return {**res, "status": "done"}
     if rc == 2 and UNAVAILABLE_MARK in body:
         return {**res, "status": "unavailable", "reason": _reason(body)}
