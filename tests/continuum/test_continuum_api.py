@@ -111,7 +111,7 @@ def test_solve_takes_parameters_from_a_fit(tmp_path):
 
     import h5py
 
-    from tests.helpers.cli import assert_one_line_error, run_cli
+    from tests.helpers.cli import assert_one_line_error, run_cli, run_cli_here
 
     case_file = tmp_path / "c.toml"
     case_file.write_text("name = 'fitted'\n[box]\nwidth_mm = 4.0\nheight_mm = 4.0\ngap_mm = 1.2\n"
@@ -121,7 +121,7 @@ def test_solve_takes_parameters_from_a_fit(tmp_path):
 
     def solve(out, rec, *extra):
         fit.write_text(json.dumps({"model": "A", **rec}))
-        proc = run_cli("solve", "A", case_file, "--out", out, "--fit", fit, "--quiet", *extra)
+        proc = run_cli_here("solve", "A", case_file, "--out", out, "--fit", fit, "--quiet", *extra)
         assert proc.returncode == 0, proc.stderr
         with h5py.File(out / "solution_A.h5") as f:
             return proc, json.loads(f.attrs["case_json"])["continuum"], dict(f.attrs)
