@@ -65,7 +65,7 @@ def test_mdanalysis_h5mdwriter_file_round_trip(ref):
     with h5py.File(out) as f:  # the writer's own layout: particles/trajectory, Å, ps, no radius, no observables
         assert list(f["particles"]) == ["trajectory"] and "observables" not in f
         assert f["particles/trajectory/position/value"].attrs["unit"] in ("Angstrom", "A")
-    p = run_cli("cg", out, "--case", d / "case.toml", "--radius-mm", "0.5", "--out", d / "fields_mda.h5")
+    p = run_cli_here("cg", out, "--case", d / "case.toml", "--radius-mm", "0.5", "--out", d / "fields_mda.h5")
     assert p.returncode == 0, p.stderr
     _same_fields(fs, read_fields(d / "fields_mda.h5"), rtol=2e-5)  # float32 in the MDAnalysis file
 
@@ -91,7 +91,7 @@ def test_positions_in_metres_with_their_unit_are_converted(ref):
         f["particles/all/radius"][...] = f["particles/all/radius"][()] * u.length_m
         f["particles/all/radius"].attrs["unit"] = "m"
     path = _variant(ref, "metres", metres)
-    p = run_cli("cg", path, "--out", path.with_name("f_metres.h5"))
+    p = run_cli_here("cg", path, "--out", path.with_name("f_metres.h5"))
     assert p.returncode == 0, p.stderr
     _same_fields(ref[2], read_fields(path.with_name("f_metres.h5")))
 
@@ -114,7 +114,7 @@ def test_times_in_seconds_with_their_unit_are_converted(ref):
             d.attrs["unit"] = "s"
         del f["observables"]  # and phase, cycle from the time and the case's frequency
     path = _variant(ref, "seconds", seconds)
-    p = run_cli("cg", path, "--out", path.with_name("f_seconds.h5"))
+    p = run_cli_here("cg", path, "--out", path.with_name("f_seconds.h5"))
     assert p.returncode == 0, p.stderr
     fs = read_fields(path.with_name("f_seconds.h5"))
     assert fs.has("drift", "vx")
@@ -132,7 +132,7 @@ def test_scalar_clock_and_any_group_name(ref):
             g[f"{el}/time"].attrs["offset"] = t[0]
         del g["id"]
     path = _variant(ref, "forms", h5md_forms)
-    p = run_cli("cg", path, "--out", path.with_name("f_forms.h5"))
+    p = run_cli_here("cg", path, "--out", path.with_name("f_forms.h5"))
     assert p.returncode == 0, p.stderr
     _same_fields(ref[2], read_fields(path.with_name("f_forms.h5")))
 
