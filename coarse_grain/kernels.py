@@ -20,6 +20,7 @@ of a flux tensor with − across either wall. Nothing leaks out of the box.
 from __future__ import annotations
 
 import math
+import os
 
 import numba as nb
 import numpy as np
@@ -101,6 +102,74 @@ def _deposit(px, pz, a, out, x0, z0, dx, dz, c, w, kind, buf):
                     row[k0 + k] += af * buf[l, k]
 
 
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf, i0, i1):
+    """`_deposit` for particles i0..i1 with a FIXED window of win.shape = (SZ, SX) cells per particle.
+
+    The window starts at the particle's first cell within the cut-off and is as wide as any
+    particle's stencil can be (floor(2c/dx) + 1), so one flat, vectorisable loop computes its
+    weights (cells past the cut-off get 0) and the accumulation rows have one length.
+    ox, oz: (SZ·SX,) cell-centre offsets (k + ½)dx, (l + ½)dz of the window's cells. A particle
+    whose window leaves the padded grid goes through `_deposit` (clipped stencil).
+    """
+    nf = a.shape[1]
+    NZ = out.shape[1]
+    NX = out.shape[2]
+    SZ = win.shape[0]
+    SX = win.shape[1]
+    S = SZ * SX
+    flat = win.reshape(S)
+    c2 = c * c
+    invc = 1.0 / c
+    inv2w2 = 0.5 / (w * w)
+    dA = dx * dz
+    for i in range(i0, i1):
+        xi = px[i]
+        zi = pz[i]
+        k0 = int(math.ceil((xi - c - x0) / dx - 0.5))
+        l0 = int(math.ceil((zi - c - z0) / dz - 0.5))
+        if k0 < 0 or l0 < 0 or k0 + SX > NX or l0 + SZ > NZ:
+            _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
+            continue
+        ex = x0 + k0 * dx - xi
+        ez = z0 + l0 * dz - zi
+        s = 0.0
+        for j in range(S):
+            ddx = ox[j] + ex
+            ddz = oz[j] + ez
+            r2 = ddx * ddx + ddz * ddz
+            if kind == 0:
+                q = math.sqrt(r2) * invc
+                omq = 1.0 - q
+                v = (1.0 + 3.0 * q) * omq * omq * omq
+            else:
+                v = math.exp(-r2 * inv2w2)
+            v = v if r2 < c2 else 0.0
+            flat[j] = v
+            s += v
+        if s <= 0.0:
+            continue
+        norm = 1.0 / (s * dA)
+        for f in range(nf):
+            af = a[i, f] * norm
+            if af == 0.0:
+                continue
+            for l in range(SZ):
+                row = out[f, l0 + l]
+                for k in range(SX):
+                    row[k0 + k] += af * win[l, k]
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
+def _deposit_threads(px, pz, a, outs, x0, z0, dx, dz, c, w, kind, ox, oz, wins, bufs):
+    """`_deposit_window` with the particles split into outs.shape[0] equal parts, one grid each (prange)."""
+    nt = outs.shape[0]
+    n = px.shape[0]
+    for t in nb.prange(nt):
+        _deposit_window(px, pz, a, outs[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], bufs[t],
+                        t * n // nt, (t + 1) * n // nt)
+
+
 @nb.njit(cache=True, nogil=True)
 def _fold(padded, out, px, pz, sx, sz, nx, nz):
     """Fold a padded grid (nf, nz+2pz, nx+2px) onto out (nf, nz, nx) with mirror parities."""
@@ -141,20 +210,35 @@ def moments_add(q, ref, s1, s2, cr):
             cr[f, j] += (q[0, j] - ref[0, j]) * d
 
 
+def env_threads() -> int:
+    """Cores for one deposit: GRANCONV_THREADS (default 1; sweeps run one process per core)."""
+    from granconv.errors import InputError
+
+    text = os.environ.get("GRANCONV_THREADS", "1")
+    if not (text.isdigit() and int(text) >= 1):
+        raise InputError(f"threads (GRANCONV_THREADS) = {text!r} is invalid; allowed: an integer >= 1")
+    return int(text)
+
+
 class Depositor:
     """Deposits per-particle amounts onto a grid of the box with a fixed kernel and mirror walls.
 
     `deposit(x, z, amounts)` returns (nf, nz, nx) fields Σ_i a_i φ̂(r − r_i), with
-    components ordered as `names` (used for the fold parities).
+    components ordered as `names` (used for the fold parities). `threads` > 1 splits the
+    particles over that many cores, one padded grid each (default: `env_threads()`).
+    `Depositor.window = False` selects the former clipped-stencil kernel (kept for the bench).
     """
 
-    def __init__(self, grid, kind: str, w: float, names: tuple[str, ...]):
+    window = True
+
+    def __init__(self, grid, kind: str, w: float, names: tuple[str, ...], threads: int | None = None):
         self.grid = grid
         self.kind = kind
         self.code = kind_code(kind)
         self.w = float(w)
         self.c = cutoff(kind, w)
         self.names = tuple(names)
+        self.threads = env_threads() if threads is None else int(threads)
         self.px = int(math.ceil(self.c / grid.dx)) + 1
         self.pz = int(math.ceil(self.c / grid.dz)) + 1
         if self.px > grid.nx or self.pz > grid.nz:
@@ -163,6 +247,11 @@ class Depositor:
         self.z0 = -self.pz * grid.dz
         self.shape_padded = (len(names), grid.nz + 2 * self.pz, grid.nx + 2 * self.px)
         self.buf = np.zeros((2 * self.pz + 3, 2 * self.px + 3))
+        sz, sx = int(2 * self.c / grid.dz) + 1, int(2 * self.c / grid.dx) + 1  # widest stencil
+        self.win = np.zeros((self.threads, sz, sx))
+        self.bufs = np.zeros((self.threads,) + self.buf.shape)
+        self.ox = np.tile((np.arange(sx) + 0.5) * grid.dx, sz)
+        self.oz = np.repeat((np.arange(sz) + 0.5) * grid.dz, sx)
         self.sx = np.array([PARITY_X[n] for n in self.names], float)
         self.sz = np.array([PARITY_Z[n] for n in self.names], float)
 
@@ -171,9 +260,20 @@ class Depositor:
 
     def add(self, padded: np.ndarray, x: np.ndarray, z: np.ndarray, amounts: np.ndarray) -> None:
         """Accumulate onto a padded grid (fold later: folding is linear)."""
-        _deposit(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(z, np.float64),
-                 np.ascontiguousarray(amounts, np.float64), padded, self.x0, self.z0,
-                 self.grid.dx, self.grid.dz, self.c, self.w, self.code, self.buf)
+        x, z = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(z, np.float64)
+        a = np.ascontiguousarray(amounts, np.float64)
+        g, c, w = self.grid, self.c, self.w
+        if not self.window:
+            _deposit(x, z, a, padded, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.buf)
+        elif self.threads == 1:
+            _deposit_window(x, z, a, padded, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.ox, self.oz,
+                            self.win[0], self.buf, 0, x.shape[0])
+        else:
+            nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
+            outs = np.zeros((self.threads,) + padded.shape)
+            _deposit_threads(x, z, a, outs, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.ox, self.oz,
+                             self.win, self.bufs)
+            padded += outs.sum(axis=0)
 
     def fold(self, padded: np.ndarray) -> np.ndarray:
         out = np.zeros((padded.shape[0], self.grid.nz, self.grid.nx))

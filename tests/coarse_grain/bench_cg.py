@@ -2,7 +2,8 @@
 
 Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, 2018 grains, its 64 x 64
 continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the load:
-  * deposit: numba kernel vs the plain direct sum; density + mass flux (3 fields) and all six fields;
+  * deposit: the fixed-window kernel (new) vs the clipped-stencil kernel (old) vs the new one on 2
+    threads vs the plain direct sum; density + mass flux (3 fields) and all six fields;
   * Moments.add: one fused numba pass (new) vs the numpy expression (old), bit-identical;
   * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
     LIGGGHTS' 6 significant digits (what ingest stores), CPU per frame and size;
@@ -63,27 +64,67 @@ def _paper_geometry():
         int(dv["n_grains"]), u_mm
 
 
+def _interleaved(fns, n_items, repeats=7):
+    """Best items per CPU second and per wall second of each fn, repeats interleaved (fair under load)."""
+    cpu = {k: np.inf for k in fns}
+    wall = {k: np.inf for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t, tw = time.process_time(), time.perf_counter()
+            fn()
+            cpu[k] = min(cpu[k], time.process_time() - t)
+            wall[k] = min(wall[k], time.perf_counter() - tw)
+    return {k: n_items / cpu[k] for k in fns}, {k: n_items / wall[k] for k in fns}
+
+
 def _deposit_rates(W, H, d, n):
+    """New (fixed window) vs old (clipped stencil) kernel vs 2 threads vs the direct sum, one run."""
     grid = Grid(W, H, 64, 64)
     w = 2.0 * d
     F = 20
     rng = np.random.default_rng(0)
     x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
-    out = {}
+    fns = {}
     for label, kind, width, names in (("lucy_rho_massflux_3_fields", "lucy", w, NAMES[:3]),
                                       ("lucy_6_fields", "lucy", w, NAMES),
                                       ("gaussian_6_fields", "gaussian", w / 2, NAMES)):
-        dep = Depositor(grid, kind, width, names)
         aa = np.ascontiguousarray(a[..., :len(names)])
-        dep.deposit(x[0], z[0], aa[0])  # compile / load the cache
-        out[label] = _best_rate(lambda: [dep.deposit(x[k], z[k], aa[k]) for k in range(F)], n * F)
+        for variant, window, threads in (("new", True, 1), ("old", False, 1), ("new_2_threads", True, 2)):
+            dep = Depositor(grid, kind, width, names, threads=threads)
+            Depositor.window = window
+            dep.deposit(x[0], z[0], aa[0])  # compile / load the cache
+
+            def run(dep=dep, aa=aa, window=window):
+                Depositor.window = window
+                try:
+                    [dep.deposit(x[k], z[k], aa[k]) for k in range(F)]
+                finally:
+                    Depositor.window = True
+            fns[f"{label}/{variant}"] = run
+        Depositor.window = True
+    cpu, wall = _interleaved(fns, n * F)
+    out = {"cpu": {}, "wall": {}}
+    for key in fns:
+        label, variant = key.split("/")
+        out["cpu"].setdefault(label, {})[variant] = cpu[key]
+        out["wall"].setdefault(label, {})[variant] = wall[key]
+    for label, r in out["cpu"].items():
+        r["new_over_old"] = r["new"] / r["old"]
+        wl = out["wall"][label]
+        wl["2_threads_over_1"] = wl["new_2_threads"] / wl["new"]
     m = 60  # the plain direct sum is slow: a subset, same geometry and kernel
     px, pz = [PARITY_X[q] for q in NAMES], [PARITY_Z[q] for q in NAMES]
-    out["direct_sum_lucy_6_fields"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m],
-                                                                    px, pz), m, repeats=3)
-    fast = Depositor(grid, "lucy", w, NAMES).deposit(x[0, :m], z[0, :m], a[0, :m])
+    out["direct_sum_lucy_6_fields_cpu"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m],
+                                                                        a[0, :m], px, pz), m, repeats=3)
+    out["new_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["new"] / out["direct_sum_lucy_6_fields_cpu"]
     ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], px, pz)
-    out["max_rel_difference_numba_vs_direct_sum"] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
+    diff = {}
+    for variant, window, threads in (("new", True, 1), ("old", False, 1), ("new_2_threads", True, 2)):
+        Depositor.window = window
+        fast = Depositor(grid, "lucy", w, NAMES, threads=threads).deposit(x[0, :m], z[0, :m], a[0, :m])
+        Depositor.window = True
+        diff[variant] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
+    out["max_rel_difference_vs_direct_sum"] = diff
     return out
 
 
@@ -218,10 +259,10 @@ def test_bench_cg(tmp_path):
     out = {
         "geometry": f"paper_reference box {W:.2f} x {H:.2f} (= {W / d:.1f} d), grid 64 x 64, {n} grains",
         "kernel": "lucy w = 2 d (cut-off 4 d, ~83 cells per grain); gaussian w = 1 d (cut-off 3 d)",
-        "deposit_particle_frames_per_cpu_s": dep,
-        "deposit_ratio_numba_over_direct_sum": dep["lucy_6_fields"] / dep["direct_sum_lucy_6_fields"],
+        "deposit_particle_frames_per_s": dep,
         "target_particle_frames_per_s_rho_massflux": TARGET,
-        "target_met": bool(dep["lucy_rho_massflux_3_fields"] >= TARGET),
+        "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["new"] >= TARGET),
+        "target_met_two_threads_wall": bool(dep["wall"]["lucy_rho_massflux_3_fields"]["new_2_threads"] >= TARGET),
         "moments_add": _moments_rates(),
         "frame_reads": _frame_reads(tmp_path, n),
         "whole_cg_stage": _stage(tmp_path, case, W, H, d, n, u_mm),
@@ -235,7 +276,7 @@ def test_bench_cg(tmp_path):
     path.write_text(json.dumps(out, indent=2, default=float) + "\n")
     print("\ncoarse-graining bench (load %.1f -> %.1f):" % (load0[0], os.getloadavg()[0]))
     print(json.dumps(out, indent=2, default=float))
-    assert dep["max_rel_difference_numba_vs_direct_sum"] < 1e-12
+    assert max(dep["max_rel_difference_vs_direct_sum"].values()) < 1e-12
     assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]
 
 
