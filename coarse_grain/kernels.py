@@ -134,19 +134,26 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
         ex = x0 + k0 * dx - xi
         ez = z0 + l0 * dz - zi
         s = 0.0
-        for j in range(S):
-            ddx = ox[j] + ex
-            ddz = oz[j] + ez
-            r2 = ddx * ddx + ddz * ddz
-            if kind == 0:
+        if kind == 0:  # two loops, not a branch per cell: each vectorises
+            for j in range(S):
+                ddx = ox[j] + ex
+                ddz = oz[j] + ez
+                r2 = ddx * ddx + ddz * ddz
                 q = math.sqrt(r2) * invc
                 omq = 1.0 - q
                 v = (1.0 + 3.0 * q) * omq * omq * omq
-            else:
+                v = v if r2 < c2 else 0.0
+                flat[j] = v
+                s += v
+        else:
+            for j in range(S):
+                ddx = ox[j] + ex
+                ddz = oz[j] + ez
+                r2 = ddx * ddx + ddz * ddz
                 v = math.exp(-r2 * inv2w2)
-            v = v if r2 < c2 else 0.0
-            flat[j] = v
-            s += v
+                v = v if r2 < c2 else 0.0
+                flat[j] = v
+                s += v
         if s <= 0.0:
             continue
         norm = 1.0 / (s * dA)

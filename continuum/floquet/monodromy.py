@@ -188,18 +188,20 @@ def scan_gamma(model: Column, gamma: float, nz: int, qs=None, nsteps=None, cfl: 
 
 def find_gamma_c(model: Column, nz: int, lo: float, hi: float, *, nsteps=None, cfl: float = 1.0,
                  qmin=0.05, qmax=2.0, nq=12, xtol=2e-4, check_resolution=True, qs=None, refine=True,
-                 adaptive: bool = True, q_tol: float = 2e-3, level: float = 0.0, scan0: "QScan | None" = None):
+                 adaptive: bool = True, q_tol: float = 2e-3, level: float = 0.0, scan0: "QScan | None" = None,
+                 warm: bool = True):
     """Gamma_c where max_q sigma_eff crosses `level` (0: Gamma_c) in [lo, hi] (brentq); None if it does not.
 
     `qs` fixes the q values (e.g. the side-wall modes n pi/W; `refine=False` keeps them discrete).
     adaptive: the first Gamma gets a full `adaptive_scan`; every later one only re-resolves the
     maxima found there (`track_maxima`); `scan0` (an adaptive scan at a nearby Gamma already done)
-    replaces that first full scan. (Base states start cold: one started from a nearby Gamma's state
+    replaces that first full scan; `warm`: the eigen solves at a tracked Gamma start from the vectors
+    found at the nearest tracked Gamma (else from the first scan's). (Base states start cold: one started from a nearby Gamma's state
     picks a different step count, 1656 instead of 1414, and is no cheaper.)
     Returns (gamma_c or None, q_m at gamma_c or None, list of (Gamma, sigma_max, q_m) evaluated)."""
     evals = []
     memo: dict = {}
-    state = {"scan": scan0, "centres": {}}   # centres: Gamma -> where each tracked maximum was found
+    state = {"scan": scan0, "centres": {}, "made": {}}   # centres: Gamma -> where each tracked maximum was found
     use_track = adaptive and refine
 
     def f(g):
@@ -208,8 +210,11 @@ def find_gamma_c(model: Column, nz: int, lo: float, hi: float, *, nsteps=None, c
         if use_track and state["scan"] is not None:
             bs = base_state(model.with_(gamma=float(g)), nz, nsteps=nsteps, cfl=cfl, check_resolution=check_resolution)
             near = min(state["centres"], key=lambda x: abs(x - g)) if state["centres"] else None
+            state["made"][g] = []
             smax, qm, state["centres"][g] = track_maxima(bs, state["scan"], q_tol=q_tol,
-                                                         centres=state["centres"].get(near))
+                                                         centres=state["centres"].get(near),
+                                                         pool=state["made"].get(near) if warm else None,
+                                                         made=state["made"][g])
         else:
             s = scan_gamma(model, g, nz, nsteps=nsteps, cfl=cfl, qmin=qmin, qmax=qmax, nq=nq, qs=qs,
                            refine=refine, check_resolution=check_resolution, adaptive=adaptive, q_tol=q_tol)
@@ -386,11 +391,16 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
                  res, nmv)
 
 
-def _local_top(base: BaseState, qc: float, v0, q_tol: float, lo: float, hi: float, steps: int = 8) -> list:
+def _local_top(base: BaseState, qc: float, v0, q_tol: float, lo: float, hi: float, pool=(), steps: int = 8) -> list:
     """Samples at qc and qc +- q_tol, walked uphill by q_tol until the highest one has a neighbour on
-    each side (or sits on the bound lo/hi); sorted by q."""
+    each side (or sits on the bound lo/hi); sorted by q. A side sample starts from the vector of the
+    `pool` sample (another Gamma) at the same q when there is one within q_tol / 4, else from mid's."""
     mid = sample_q(base, qc, v0=v0)
-    pts = [mid] + [sample_q(base, q, v0=mid.vector) for q in (qc - q_tol, qc + q_tol) if lo <= q <= hi]
+
+    def start(q):
+        near = min(pool, key=lambda s: abs(s.q - q)) if pool else None
+        return near.vector if near is not None and abs(near.q - q) <= 0.25 * q_tol else mid.vector
+    pts = [mid] + [sample_q(base, q, v0=start(q)) for q in (qc - q_tol, qc + q_tol) if lo <= q <= hi]
     pts.sort(key=lambda x: x.q)
     for _ in range(steps):
         i = int(np.argmax([x.sigma for x in pts]))
@@ -405,7 +415,8 @@ def _local_top(base: BaseState, qc: float, v0, q_tol: float, lo: float, hi: floa
 
 
 def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: float = 0.01,
-                 slack: float = 3e-3, centres: list | None = None) -> tuple[float, float, list]:
+                 slack: float = 3e-3, centres: list | None = None, pool: list | None = None,
+                 made: list | None = None) -> tuple[float, float, list]:
     """(sigma_max, q_max, centres) on a new base state (a nearby Gamma), re-resolving only the maxima of `prev`.
 
     Candidates: the global maximum of prev and every local maximum (or falling end) within `margin`
@@ -413,8 +424,11 @@ def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: floa
     they were found last. A candidate whose own q now lies more than `slack` below the best found is
     dropped after that one sample. Otherwise `_local_top` walks uphill in steps of q_tol and the top
     gets one more sample at its parabolic vertex; where the top's neighbours are on another branch
-    (a tongue edge) a small adaptive scan on q_c +- 8 q_tol finds it."""
+    (a tongue edge) a small adaptive scan on q_c +- 8 q_tol finds it. `pool`: samples at a nearer
+    Gamma whose vectors start the eigen solves (fewer Arnoldi restarts than prev's); every sample made
+    here is appended to `made`."""
     S, best = prev.samples, prev.sigma_max
+    starts = pool or S
     lo, hi = S[0].q, S[-1].q
     if centres is None:
         ends = [] if len(S) < 2 else [S[0].q] if S[0].sigma >= S[1].sigma else []
@@ -423,15 +437,18 @@ def track_maxima(base: BaseState, prev: QScan, q_tol: float = 2e-3, margin: floa
         others |= {q for q in ends if min(S, key=lambda x: abs(x.q - q)).sigma >= best - margin}
         centres = [prev.q_max] + sorted(others - {prev.q_max})
     out, moved = [], []
+    made = [] if made is None else made
     for qc in centres:
-        v0 = min(S, key=lambda s: abs(s.q - qc)).vector
+        v0 = min(starts, key=lambda s: abs(s.q - qc)).vector
         if out:
             first = sample_q(base, qc, v0=v0)
+            made.append(first)
             if first.sigma < max(out)[0] - slack:
                 moved.append(qc)
                 continue
             v0 = first.vector
-        pts = _local_top(base, qc, v0, q_tol, lo, hi)
+        pts = _local_top(base, qc, v0, q_tol, lo, hi, starts)
+        made.extend(pts)
         i = int(np.argmax([x.sigma for x in pts]))
         if pts[i].q in (lo, hi):   # the maximum is the bound itself
             found = (pts[i].sigma, pts[i].q)
