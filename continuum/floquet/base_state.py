@@ -19,7 +19,10 @@ Positivity is not imposed by a limiter: every step checks rho > 0 (and b rho < 1
 `SolverBlowUp` at the step where it fails. `min_cells` gives the resolution criterion that keeps
 the centred scheme free of wiggles: cell Reynolds number (c_s + |w|) dz R/(1+chi) <= RE_CELL_MAX.
 
-Periodicity: integrate a few periods from the hydrostatic state, then Newton-Krylov (GMRES) on
+Periodicity: integrate periods from the hydrostatic state for as long as each one cuts the
+residual by PLAIN_RATE or more (measured at T = R = 10: ~0.1 per period, 0.3 s to 1e-10; Newton from
+1e-5 cost 17-130 s there, 80-240 GMRES matvecs per step, each as dear as a period), otherwise
+from newton_from on Newton-Krylov (GMRES) on
 the period map y -> Phi(y) - y, with the exact tangent-linear period map (q = 0 linearisation);
 mass is conserved by Phi, so the Newton step stays in the zero-mass subspace. Converged when
 |Phi(y) - y|_inf / |y|_inf < tol (default 1e-10, at least 1e-8).
@@ -46,6 +49,7 @@ RE_CELL_MAX = 3.0         # largest cell Reynolds number (c_s + |w|) dz R/(1+chi
                           # Gamma = 1.2, T = R = 10: 100 cells lose positivity; 200 cells run but carry a
                           # spurious Floquet mode at q >= 0.6 (shock under-resolved); 300/400/600 agree.
 MIN_NZ = 16
+PLAIN_RATE = 0.5          # plain periods go on past newton_from while each cuts the residual at least this much
 
 
 @dataclass(frozen=True)
@@ -416,7 +420,9 @@ def base_state(m: Column, nz: int, *, nsteps: int | None = None, cfl: float = 1.
         periods = 1
     else:
         periods = 0
-    # integrate until the period map has contracted the transient (or warm_periods is used up)
+    # integrate until the period map has contracted the transient (or warm_periods is used up); while
+    # it contracts fast (PLAIN_RATE per period) plain periods are cheaper than Newton (a tangent matvec
+    # costs about a period, and GMRES needs 80-240 of them per Newton step where J - I is ill-conditioned)
     res = np.inf
     for _ in range(warm_periods):
         y1, _, _ = advance(m, grid, y, nsteps, 1)
@@ -424,7 +430,8 @@ def base_state(m: Column, nz: int, *, nsteps: int | None = None, cfl: float = 1.
         res = float(np.max(np.abs(y1 - y)) / np.max(np.abs(y1)))
         history.append(res)
         y = y1
-        if res < newton_from:
+        rate = history[-1] / history[-2] if len(history) >= 2 and history[-2] > 0 else 1.0
+        if res < 0.5 * tol or (res < newton_from and rate > PLAIN_RATE):
             break
     it = 0
     while True:
