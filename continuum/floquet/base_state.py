@@ -449,6 +449,7 @@ def base_state(m: Column, nz: int, *, nsteps: int | None = None, cfl: float = 1.
         dy, info = gmres(A, -r, rtol=1e-2 * min(1.0, res), restart=80, maxiter=3)
         dy[nz] = 0.0
         dy[-1] = 0.0
+        dy[:nz] -= dy[:nz].mean()  # J - I is singular along the orbit family (mass): stay at this mass
         lam = 1.0  # backtrack: keep the density positive (and below rho_max)
         while np.min(y[:nz] + lam * dy[:nz]) <= 0 or np.max(y[:nz] + lam * dy[:nz]) >= m.rho_max:
             lam *= 0.5

@@ -1,5 +1,6 @@
 """Speed of the Floquet analysis (make bench), side by side in one run; writes docs/bench/stability.json.
 
+  * the base state at the bracket ends: plain periods (new) vs Newton-GMRES from 1e-5 (old), same orbit;
   * one period of the tangent-linear system: numba kernel vs straightforward numpy;
   * one sigma_eff(q): ARPACK k = 3, ncv = 12 (old) vs k = 2, ncv = 6 warm-started (new, `sample_q`);
   * max_q sigma_eff at Gamma = 1.2: the fixed 8-value grid + Brent (old) vs the adaptive scan (new),
@@ -91,12 +92,34 @@ def _threshold_search():
     return out
 
 
+def _base_state_paths(gammas=BRACKET):
+    """Base state at the bracket ends: plain periods while they contract (new) vs Newton-GMRES from 1e-5 (old)."""
+    import continuum.floquet.base_state as B
+
+    out = {}
+    for g in gammas:
+        row = {}
+        for label, rate in (("new_plain_periods", B.PLAIN_RATE), ("old_newton_from_1e-5", 0.0)):
+            saved, B.PLAIN_RATE = B.PLAIN_RATE, rate
+            try:
+                bs, wall, cpu = _timed(lambda: base_state(REF.with_(gamma=g), NZ))
+            finally:
+                B.PLAIN_RATE = saved
+            row[label] = {"cpu_s": cpu, "wall_s": wall, "newton_iterations": bs.newton_iters,
+                          "periods": bs.periods_integrated, "residual": bs.residual, "stages": bs.stages}
+        a, b = row["new_plain_periods"].pop("stages"), row["old_newton_from_1e-5"].pop("stages")
+        row["max_rel_difference_stages"] = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))  # the flow sigma sees
+        row["ratio_cpu_old_over_new"] = row["old_newton_from_1e-5"]["cpu_s"] / row["new_plain_periods"]["cpu_s"]
+        out[str(g)] = row
+    return out
+
+
 @pytest.mark.bench
 def test_bench_stability():
     load0 = os.getloadavg()
     (bs, wall, cpu) = _timed(lambda: base_state(REF.with_(gamma=1.2), NZ))
     res = {"nz": NZ, "nsteps_per_period": bs.nsteps, "base_state_cpu_s": cpu, "base_state_wall_s": wall,
-           "matvec": _matvec(bs), "one_sigma_q": _one_q(bs), "max_sigma_at_gamma_1_2": _max_at_gamma(),
+           "base_state_paths": _base_state_paths(), "matvec": _matvec(bs), "one_sigma_q": _one_q(bs), "max_sigma_at_gamma_1_2": _max_at_gamma(),
            "threshold_search": {"level": LEVEL, "bracket": BRACKET, "xtol": 2e-4, **_threshold_search()},
            "load_average_1_5_15_start": load0, "load_average_1_5_15_end": os.getloadavg()}
     out = ROOT / "docs" / "bench" / "stability.json"
@@ -105,4 +128,5 @@ def test_bench_stability():
     print(f"\nstability bench (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}):")
     print(json.dumps(res, indent=2, default=float))
     assert res["matvec"]["ratio_numba_over_numpy"] > 1.0
+    assert all(r["max_rel_difference_stages"] < 1e-8 for r in res["base_state_paths"].values())
     assert res["max_sigma_at_gamma_1_2"]["sigma_max_new_minus_old"] >= -1e-6  # adaptive never finds less

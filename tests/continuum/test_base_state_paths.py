@@ -13,4 +13,5 @@ def test_plain_periods_and_newton_reach_the_same_orbit(monkeypatch):
     newton = B.base_state(SOFT, 60)
     assert newton.newton_iters >= 1 and newton.residual < 1e-10
     assert newton.nsteps == plain.nsteps
+    assert abs(newton.rho0.sum() - plain.rho0.sum()) < 1e-10 * plain.rho0.sum()  # Newton kept the mass
     assert np.max(np.abs(newton.y0 - plain.y0)) < 1e-8 * np.max(np.abs(plain.y0))
