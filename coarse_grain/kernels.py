@@ -28,6 +28,20 @@ import numpy as np
 from coarse_grain.kernel_spec import KERNEL_STD, KERNELS, PARITY_X, PARITY_Z, cutoff, kind_code  # noqa: F401
 
 
+@nb.njit(inline="always", fastmath=True, nogil=True)
+def _add_weights(out, a, i, weights, s, dA, l0, k0, nl, nk):
+    """out[f, l0:l0+nl, k0:k0+nk] += a[i, f] · weights / (s·dA): one particle's normalised deposit."""
+    norm = 1.0 / (s * dA)
+    for f in range(a.shape[1]):
+        af = a[i, f] * norm
+        if af == 0.0:
+            continue
+        for l in range(nl):
+            row = out[f, l0 + l]
+            for k in range(nk):
+                row[k0 + k] += af * weights[l, k]
+
+
 @nb.njit(cache=True, fastmath=True, nogil=True)
 def _deposit(px, pz, a, out, x0, z0, dx, dz, c, w, kind, buf):
     """Add Σ_i a[i, f] φ̂_i(cell) to out[f] for all particles (φ̂ exactly normalised).
@@ -37,7 +51,6 @@ def _deposit(px, pz, a, out, x0, z0, dx, dz, c, w, kind, buf):
     buf: (LZ, LX) scratch at least as large as a kernel stencil.
     """
     n = px.shape[0]
-    nf = a.shape[1]
     NZ = out.shape[1]
     NX = out.shape[2]
     c2 = c * c
@@ -91,15 +104,7 @@ def _deposit(px, pz, a, out, x0, z0, dx, dz, c, w, kind, buf):
                     s += v
         if s <= 0.0:
             continue
-        norm = 1.0 / (s * dA)
-        for f in range(nf):
-            af = a[i, f] * norm
-            if af == 0.0:
-                continue
-            for l in range(nl):
-                row = out[f, l0 + l]
-                for k in range(nk):
-                    row[k0 + k] += af * buf[l, k]
+        _add_weights(out, a, i, buf, s, dA, l0, k0, nl, nk)
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)
@@ -112,7 +117,6 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
     ox, oz: (SZ·SX,) cell-centre offsets (k + ½)dx, (l + ½)dz of the window's cells. A particle
     whose window leaves the padded grid goes through `_deposit` (clipped stencil).
     """
-    nf = a.shape[1]
     NZ = out.shape[1]
     NX = out.shape[2]
     SZ = win.shape[0]
@@ -156,15 +160,7 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
                 s += v
         if s <= 0.0:
             continue
-        norm = 1.0 / (s * dA)
-        for f in range(nf):
-            af = a[i, f] * norm
-            if af == 0.0:
-                continue
-            for l in range(SZ):
-                row = out[f, l0 + l]
-                for k in range(SX):
-                    row[k0 + k] += af * win[l, k]
+        _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SX)
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
