@@ -52,9 +52,15 @@ def dem_like_phase(sol) -> dict:
     return sol.phase_sample or sol.phase
 
 
-def twin_file(path, case, model, noise=0.0, seed=0):
+def twin_file(path, case, model, noise=0.0, seed=0, *, sol=None, dem_like: bool = False):
+    """Solver fields with known coefficients as a fields file, optionally with DEM-like noise.
+
+    The equation and forward twins keep the bin means (docs/compare.md, "Twin experiments");
+    `dem_like` samples the phases as a DEM run's are (`dem_like_phase`). `sol` reuses a solution
+    already made for `case`."""
     from continuum.api import solve_case
-    sol = solve_case(case, model)
+    sol = sol if sol is not None else solve_case(case, model)
+    phase = dem_like_phase(sol) if dem_like else sol.phase
     rng = np.random.default_rng(seed)
     with atomic_h5(path, input_hash=f"twin-{model}-{noise}", case=case_config(case), stage="solve") as f:
         write_grid(f, sol.grid)
@@ -62,15 +68,14 @@ def twin_file(path, case, model, noise=0.0, seed=0):
             a = np.asarray(sol.cycle_mean[name], float)
             err = None
             if noise:
-                pa = np.asarray(sol.phase[name], float)
+                pa = np.asarray(phase[name], float)
                 s = noise * float(np.sqrt(np.mean(pa**2))) / np.sqrt(pa.shape[0])
                 err = np.full(a.shape, s)
                 a = a + s * rng.standard_normal(a.shape)
             write_var(f, "cycle_mean", name, a, stderr=err)
-        # the equation and forward twins keep the bin means (see docs/compare.md, "Twin experiments")
-        ph = sol.phase["phase"]
+        ph = phase["phase"]
         for name in ("rho", "vx", "vz", "jx", "jz"):
-            a = np.asarray(sol.phase[name], float)
+            a = np.asarray(phase[name], float)
             err = None
             if noise:
                 s = noise * float(np.sqrt(np.nanmean(a**2)))
@@ -117,8 +122,9 @@ def constitutive_twin_file(path, case, model, noise=0.0, seed=0):
         write_grid(f, sol.grid)
         for name in ("rho", "jx", "jz"):
             write_var(f, "cycle_mean", name, np.asarray(sol.cycle_mean[name], float))
-        ph = dem_like_phase(sol)["phase"]
-        fields = {n: np.asarray(dem_like_phase(sol)[n], float) for n in ("rho", "vx", "vz")}
+        phase = dem_like_phase(sol)
+        ph = phase["phase"]
+        fields = {n: np.asarray(phase[n], float) for n in ("rho", "vx", "vz")}
         for name, a in list(fields.items()) + list(st.items()):
             a, err = noisy(a) if name != "rho" else (a, None)
             write_var(f, "phase", name, a, stderr=err, phase=ph)
