@@ -222,8 +222,7 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
                     accelerator=make_accelerator(opts.accelerator, run_scheme))
     verdict = judge.verdict()
     floor = float(case["cg"]["density_floor"])
-    mean_U, phase_U, samples, kind, conv = _averaged(res, verdict, opts)
-    point_U = verdict.phase_points if opts.criteria.mode != "off" else res.points
+    mean_U, phase_U, point_U, samples, kind, conv = _averaged(res, verdict, opts)
     if column:
         widen = lambda a: np.repeat(a, grid.nx, axis=-1)  # noqa: E731
         res.U, res.snaps, mean_U, phase_U = widen(res.U), widen(res.snaps), widen(mean_U), widen(phase_U)
@@ -257,7 +256,8 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
 
 
 def _averaged(res, verdict, opts: RunOptions):
-    """(mean state, phase bins, error samples, their kind, convergence record) of a finished run.
+    """(mean state, phase bins, states at the phases 2πk/N, error samples, their kind, convergence
+    record) of a finished run.
 
     A converging run averages the judge's window; an `off` run its last average_cycles periods and
     is called periodic when its last period meets periodic_tol, else none (never stationary)."""
@@ -269,7 +269,7 @@ def _averaged(res, verdict, opts: RunOptions):
         conv["convergence_tol"] = {"periodic": crit.periodic_tol, "stationary": crit.stationary_tol}.get(
             verdict.criterion, math.nan)
         conv["converged"] = verdict.criterion != "none"
-        return verdict.mean, verdict.phase, verdict.samples, verdict.error_kind, conv
+        return verdict.mean, verdict.phase, verdict.phase_points, verdict.samples, verdict.error_kind, conv
     n, avg = res.periods, opts.average_cycles
     periodic = verdict.criterion == "periodic"
     conv.update({"convergence": "periodic" if periodic else "none", "converged": periodic,
@@ -278,7 +278,7 @@ def _averaged(res, verdict, opts: RunOptions):
                  "window_first": n - avg, "window_end": n, "phase_window_first": n - avg,
                  "error_bars": "cycle_means" if avg >= 2 else "none", "batches": avg if avg >= 2 else 0,
                  "batch_periods": 1})
-    return res.bins.mean(axis=0), res.bins, list(res.cycles_mean), "batch_means", conv
+    return res.bins.mean(axis=0), res.bins, res.points, list(res.cycles_mean), "batch_means", conv
 
 
 def _mean_fields(mean_U, grid, floor):

@@ -90,17 +90,22 @@ def field_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
     if not (dem.has("phase", "rho") and sol.has("phase", "rho")):
         out["phase"] = None
         return out
-    # the solution's states at the DEM's own sampling phases 2πk/N where it has them, else its bin means
-    out["phase_source"] = "phase_sample" if sol.has("phase_sample", "rho") else "phase (bin means)"
+    group = solution_phase_group(sol)
+    out["phase_source"] = group if group == "phase_sample" else "phase (bin means)"
     out["phase"] = phase_errors(dem, sol, floor)
     return out
+
+
+def solution_phase_group(sol: FieldSet) -> str:
+    """The solution's states at the DEM's own sampling phases 2πk/N where it has them, else its bin means."""
+    return "phase_sample" if sol.has("phase_sample", "rho") else "phase"
 
 
 def phase_errors(dem: FieldSet, sol: FieldSet, floor: float) -> dict:
     """Per phase bin: z-scores in the DEM's phase error bars and relative errors (see module text)."""
     cmd = dem.groups["cycle_mean"]
     pd = dem.groups["phase"]
-    ps = sol.groups["phase_sample"] if sol.has("phase_sample", "rho") else sol.groups["phase"]
+    ps = sol.groups[solution_phase_group(sol)]
     nph = pd["phase"].size
     pm = {k: fourier_phase_interp(regrid(np.nan_to_num(ps[k]), sol.grid, dem.grid), ps["phase"], pd["phase"])
           for k in ("rho", "jx", "jz") if k in ps}

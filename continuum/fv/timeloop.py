@@ -160,13 +160,14 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
                                           want_integral=judge is not None or e >= first_avg)
         jb = e % nph
         kp = (jb + 1) % nph  # the edge reached is phase (jb + 1)·2π/N
+        point = scheme.averaged(U) if judge is not None or e >= first_avg else None
         if judge is not None:
             period_bins[jb] = integral
-            period_points[kp] = scheme.averaged(U)
+            period_points[kp] = point
         if e >= first_avg:
             bins[jb] += integral
             cyc[(e - first_avg) // nph] += integral
-            points[kp] += scheme.averaged(U)
+            points[kp] += point
         jmax = max(jmax, diag.edge(U))
         snaps.append((t, U.copy()))
         if callback is not None:
