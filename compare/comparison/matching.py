@@ -29,6 +29,7 @@ from scipy.optimize import linear_sum_assignment
 from granconv.fields import Grid
 
 VERDICT_RANK = {"agrees": 0, "rolls misplaced": 1, "different rolls": 2, "not converged": 3, "not fitted": 4}
+UNJUDGED = ("not converged", "not fitted")  # verdicts whose rolls are listed, never judged
 K_JOINT = 3.0   # a roll must stand this many joint standard errors above zero to be counted
 
 
@@ -128,5 +129,5 @@ def best_model_text(result: dict) -> str:
     if result.get("best_model"):
         return str(result["best_model"])
     verdicts = [m["verdict"] for m in (result.get("matches") or {}).values()]
-    judged = [v for v in verdicts if v not in ("not converged", "not fitted")]
+    judged = [v for v in verdicts if v not in UNJUDGED]
     return "neither" if judged or not verdicts else "none judged"

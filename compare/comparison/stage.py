@@ -24,7 +24,7 @@ from granconv.errors import InputError
 from granconv.fields import read_fields
 from granconv.stage import Inputs, Stage, Writer
 
-from continuum.models import declarations, model_names
+from continuum.models import declarations, fitted_parameters, model_names
 
 from compare.comparison.field_errors import field_errors
 from compare.comparison.matching import best_model, match_rolls
@@ -99,7 +99,7 @@ def parameter_record(model: str, sol) -> dict:
     A model without such parameters (its constants are the grains' own) is judged at the case's."""
     source = sol.attrs.get("parameter_source")
     decl = declarations().get(model)
-    needs_fit = decl is not None and any(p.fitted for p in decl.PARAMETERS.values())
+    needs_fit = decl is not None and bool(fitted_parameters(decl))
     note = "" if needs_fit or decl is None else \
         "no fitted constants: solved at the case's own (grain) parameters; fits do not apply"
     if source is None:  # written before the source was recorded (or by hand): nothing to go by
@@ -178,9 +178,10 @@ class CompareStage(Stage):
         for m in self.models:
             rolls[m] = with_joint_errors(rolls[m], found["dem"], fields.grid)
             dem_joint = with_joint_errors(rolls["dem"], found[m], self.sols[m].grid)
+            params = parameter_record(m, self.sols[m])
             matches[m] = match_rolls(dem_joint, rolls[m], fields.grid, converged=convergence[m]["judged"],
-                                     fitted=parameter_record(m, self.sols[m])["judged"])
-            matches[m]["parameters"] = parameter_record(m, self.sols[m])
+                                     fitted=params["judged"])
+            matches[m]["parameters"] = params
             matches[m]["dem_strength_err_joint"] = [r["strength_err_joint"] for r in dem_joint["rolls"]]
         floor = float(case["cg"]["density_floor"])
         return self._result(bed, rolls, convergence, matches,

@@ -8,7 +8,7 @@ import numpy as np
 from granconv.case import parameter_values, with_overrides
 from granconv.errors import InputError
 
-from continuum.models import case_keys, declaration
+from continuum.models import case_keys, declaration, fitted_parameters
 
 
 def parameters(model: str) -> tuple[str, ...]:
@@ -18,7 +18,7 @@ def parameters(model: str) -> tuple[str, ...]:
 
 def default_free(model: str) -> tuple[str, ...]:
     """The parameters fitted unless told otherwise (declared `fitted=True`)."""
-    return tuple(n for n, p in declaration(model).PARAMETERS.items() if p.fitted)
+    return fitted_parameters(declaration(model))
 
 
 def with_role(model: str, role: str) -> str | None:

@@ -19,7 +19,7 @@ from granconv import code_version
 from granconv.fields import stream_function
 
 from continuum.fitted import MIN_VARIANCE_EXPLAINED, read_fit, variance_explained
-from continuum.models import declarations
+from continuum.models import declarations, fitted_parameters
 
 from compare.comparison.matching import best_model_text
 from compare.report import plots
@@ -84,7 +84,7 @@ def solution_info(sol, model: str) -> dict:
             err = (fit_vals.get(name) or {}).get("stderr") if source == "fit" else None
             shown.append(f"{name} = {_value_err(params[name], err)}")
     flags, details = [], []
-    if decl is not None and not any(p.fitted for p in decl.PARAMETERS.values()):
+    if decl is not None and not fitted_parameters(decl):
         source += " (no fitted constants: the grains' own parameters; fits do not apply)"
     problems = _json_attr(a, "fit_problems", [])
     if source.startswith("case (fit"):

@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from granconv.fields import FieldSet, velocity  # noqa: E402
+from compare.comparison.matching import UNJUDGED  # noqa: E402
 
 STYLE = {
     "font.size": 9.5, "axes.titlesize": 10.5, "axes.labelsize": 9.5, "legend.fontsize": 8.5,
@@ -158,9 +159,6 @@ def fig_case_fields(title: str, sources: dict, rolls: dict, floor: float, bed_he
     _legend(fig)
     fig.suptitle(title, fontsize=11.5, fontweight="bold")
     return fig
-
-
-UNJUDGED = ("not converged", "not fitted")  # verdicts whose rolls are listed, never judged
 
 
 def fig_rolls_vs_aspect(results: list[dict]):

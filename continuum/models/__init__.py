@@ -114,6 +114,12 @@ def declaration(name: str) -> ModuleType:
     return models[name]
 
 
+def fitted_parameters(decl: ModuleType) -> tuple[str, ...]:
+    """The parameters of a declaration fitted unless told otherwise (declared `fitted=True`); none for
+    a model whose constants are the grains' own (it is judged at the case values)."""
+    return tuple(n for n, p in decl.PARAMETERS.items() if p.fitted)
+
+
 def get_model(name: str, case: dict):
     """The solver's model object for a validated case (parameter checks raise InputError)."""
     return DeclaredModel(declaration(name), case)
