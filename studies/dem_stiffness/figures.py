@@ -35,9 +35,8 @@ def liggghts_seconds(seed_dir: Path) -> float:
     return float(times[-1])
 
 
-def significances(fields_path: Path, case: dict) -> dict:
+def significances(fs, case: dict) -> dict:
     """The roll finder's threshold and the largest |ψ|/σψ of a cw and a ccw candidate (kept or not)."""
-    fs = read_fields(fields_path)
     bed = min(units_of(case).length(case["derived"]["bed_height_mm"] * 1e-3), fs.grid.height)
     r = find_rolls(fs, bed_height=bed).to_dict()
     cands = r["rolls"] + r["rejected"]
@@ -49,15 +48,15 @@ def significances(fields_path: Path, case: dict) -> dict:
 def setting_of(case_dir: Path) -> dict:
     """Per-seed metrics, fields and costs of one case directory (seed_K/ below it)."""
     seeds = sorted(case_dir.glob("seed_*/fields.h5"))
-    case = load_case(seeds[0].parent / "case.toml")
-    per_seed = [dem_metrics_of(f, load_case(f.parent / "case.toml")) for f in seeds]
-    fields = [read_fields(f).groups["cycle_mean"] for f in seeds]
+    cases = [load_case(f.parent / "case.toml") for f in seeds]
+    field_sets = [read_fields(f) for f in seeds]
     return {"label": case_dir.name.split("-")[1], "dir": str(case_dir),
-            "youngs_modulus_pa": case["grains"]["youngs_modulus_pa"],
-            "timestep_fraction": case["run"]["timestep_fraction"],
+            "youngs_modulus_pa": cases[0]["grains"]["youngs_modulus_pa"],
+            "timestep_fraction": cases[0]["run"]["timestep_fraction"],
             "liggghts_s": [liggghts_seconds(f.parent) for f in seeds],
-            "metrics": per_seed, "fields": fields,
-            "significance": [significances(f, load_case(f.parent / "case.toml")) for f in seeds]}
+            "metrics": [dem_metrics_of(f, c) for f, c in zip(seeds, cases)],
+            "fields": [fs.groups["cycle_mean"] for fs in field_sets],
+            "significance": [significances(fs, c) for fs, c in zip(field_sets, cases)]}
 
 
 def mean_err(values) -> tuple[float, float]:
