@@ -272,13 +272,21 @@ def _vibrating(dem: Path) -> bool:
     return log.is_file() and "GRANCONV_STAGE vibrate" in log.read_text(errors="replace")
 
 
+def _settling(dem: Path) -> bool:
+    """The first segment (insertion and settling) is running: no restart file of this run exists yet.
+    (From the start of vibration on there always is one: the segments start from restart files.)"""
+    log = dem / "log.liggghts"
+    return log.is_file() and not _vibrating(dem) and not list(dem.glob("restart.*.bin"))
+
+
 @pytest.mark.parametrize("when", ["early", "after_checkpoints"])
 def test_killed_run_leaves_no_readable_output_and_rerun_completes(tmp_path, when):
-    """SIGKILL mid-vibration: no particles.h5; the rerun restarts cleanly (no checkpoint yet) or resumes."""
+    """SIGKILL before any restart file (settling) or mid-vibration after two: no particles.h5; the
+    rerun restarts cleanly (no checkpoint yet) or resumes."""
     case = tiny_case(tmp_path, frame="box", cycles=8, name=f"kill_{when}")
     out = tmp_path / "run"
     if when == "early":
-        _start_and_kill(case, out, _vibrating)
+        _start_and_kill(case, out, _settling)
     else:  # restart files every cycle here; wait for two of them
         _start_and_kill(case, out, lambda dem: _vibrating(dem) and len(list(dem.glob("restart.*.bin"))) >= 2)
     rerun = run_cli("dem", case, "--out", out, "--quiet", timeout=300)
