@@ -13,6 +13,12 @@ mean flow weighs as much as one phase-resolved field. The model is evaluated on 
 grid and phases and interpolated onto the data's (bilinear in space, Fourier in phase).
 Uncertainties: covariance s²(JᵀJ)⁻¹ at the optimum (s² = residual variance) and a
 bootstrap over phase bins linearised about the optimum.
+
+A stop is trusted only with a resolved Jacobian: at the end point the forward differences are
+taken again with a 10x longer step; if a column changes by more than JACOBIAN_AGREEMENT the
+Jacobian the trust region relied on is noise (a flow hypersensitive to a parameter, or solver
+noise above the step's signal) and the fit says so instead of reporting a stalled search as
+converged.
 """
 from __future__ import annotations
 
@@ -32,6 +38,9 @@ from compare.comparison.regrid import fourier_phase_interp, regrid
 
 SIGMA_FLOOR = 1e-3
 N_BOOT = 200
+DIFF_STEP = 1e-4            # finite-difference step of the Jacobian, × max(1, |x|) (log-parameters)
+CHECK_STEP = 1e-3           # the 10x longer step of the end-point Jacobian check
+JACOBIAN_AGREEMENT = 0.3    # largest relative change of a Jacobian column between the two steps
 
 
 def default_forward(model: str, *, nx=None, nz=None, cycles=None, average_cycles=None) -> Callable:
@@ -114,6 +123,7 @@ class _Residual:
         self.calls, self.blowups, self.last_error = 0, 0, ""
         self.best = (np.inf, None)
         self.r_bad = np.full(data.n, 1e6)
+        self.last = (None, None)
 
     def __call__(self, x):
         self.calls += 1
@@ -129,7 +139,14 @@ class _Residual:
             self.best = (c, np.array(x, float))
         if self.progress:
             self.progress(self.calls, params, c)
+        self.last = (np.array(x, float), r)
         return r
+
+    def jacobian(self, x, hi=None):
+        """least_squares' `jac`: forward differences at DIFF_STEP (see forward_differences)."""
+        x = np.asarray(x, float)
+        r = self.last[1] if self.last[0] is not None and np.array_equal(self.last[0], x) else self(x)
+        return forward_differences(self, x, r, DIFF_STEP, hi)
 
     def _evaluate(self, params: dict) -> np.ndarray:
         mod = model_on_data(self.forward(with_params(self.case, self.model, params)), self.data)
@@ -209,6 +226,39 @@ def _covariance_stderr(names, x, r, J) -> dict:
     return {n: float(np.exp(x[i]) * np.sqrt(max(cov_x[i, i], 0))) for i, n in enumerate(names)}
 
 
+def forward_differences(resid: Callable, x: np.ndarray, r: np.ndarray, step: float,
+                        hi: np.ndarray | None = None) -> np.ndarray:
+    """The Jacobian of `resid` at x by forward differences of step·max(1, |x_i|) (backwards where a
+    forward step would cross `hi`). Not scipy's diff_step: its step is relative to |x_i| (scipy
+    1.17), so a log-parameter near 0 (a parameter near 1, e.g. R = 1 − 1e-12 at the end of a
+    twin fit) gets a step of 1e-16 and a Jacobian column of round-off (measured: 78× too large)."""
+    J = np.empty((np.size(r), x.size))
+    for i in range(x.size):
+        h = step * max(1.0, abs(x[i]))
+        if hi is not None and x[i] + h > hi[i]:
+            h = -h
+        xe = np.array(x, float)
+        xe[i] += h
+        J[:, i] = (np.asarray(resid(xe), float) - r) / h
+    return J
+
+
+def jacobian_disagreement(resid: Callable, x: np.ndarray, r: np.ndarray, J: np.ndarray,
+                          hi: np.ndarray | None = None, step: float = CHECK_STEP) -> np.ndarray:
+    """Per column, |J' − J| / max(|J'|, |J|) with J' the forward differences at `step`."""
+    J2 = forward_differences(resid, x, r, step, hi)
+    scale = np.maximum(np.maximum(np.linalg.norm(J2, axis=0), np.linalg.norm(J, axis=0)), 1e-300)
+    return np.linalg.norm(J2 - J, axis=0) / scale
+
+
+def _jacobian_problem(names, disagreement) -> list[str]:
+    bad = [f"{n} {100 * d:.0f} %" for n, d in zip(names, disagreement) if not d <= JACOBIAN_AGREEMENT]
+    if not bad:
+        return []
+    return [f"stopped on an unresolved Jacobian (finite differences at steps {DIFF_STEP:g} and "
+            f"{CHECK_STEP:g} differ by {', '.join(bad)}): a stalled search, not a verified minimum"]
+
+
 def _problems(res, resid: _Residual, values: dict, stderr: dict) -> list[str]:
     problems = []
     if not res.success or res.status <= 0:
@@ -238,7 +288,8 @@ def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, 
     resid = _Residual(data, case, model, names, forward or default_forward(model), progress)
     bounds = _log_bounds(model, names)
     x0, started_from = _start(resid, case, model, start, fallback, bounds)
-    res = optimize.least_squares(resid, x0, bounds=bounds, method="trf", diff_step=1e-4, x_scale=1.0,
+    res = optimize.least_squares(resid, x0, jac=lambda x: resid.jacobian(x, bounds[1]), bounds=bounds,
+                                 method="trf", x_scale=1.0,
                                  xtol=xtol, ftol=1e-10, gtol=1e-10, max_nfev=max_nfev)
     x = res.x if float(res.fun @ res.fun) <= resid.best[0] * (1 + 1e-12) else resid.best[1]
     r, J = res.fun, res.jac
@@ -246,7 +297,9 @@ def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, 
     stderr = _covariance_stderr(names, x, r, J)
     boots = _bootstrap(data, resid.keys, J, r, x, n_boot, seed)
     stderr_boot = {n: float(np.std(boots[:, i], ddof=1)) for i, n in enumerate(names)} if len(boots) > 1 else {}
-    problems = _problems(res, resid, values, stderr)
+    calls = resid.calls
+    disagreement = jacobian_disagreement(resid, res.x, r, J, bounds[1])
+    problems = _problems(res, resid, values, stderr) + _jacobian_problem(names, disagreement)
     cost = float(r @ r)
     return MethodResult(
         method="forward", model=model, values=values, stderr=stderr, stderr_bootstrap=stderr_boot,
@@ -255,7 +308,9 @@ def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, 
         misfit_definition="rms of (model - data)/sigma over the residual blocks (phase blocks / sqrt(n_phase))",
         n_data=int(r.size), wall_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
         converged=not problems, message="; ".join(problems) or "ok",
-        extra={"solver_calls": resid.calls, "nfev": int(res.nfev), "njev": int(res.njev or 0),
+        extra={"solver_calls": calls, "jacobian_check_calls": resid.calls - calls,
+               "jacobian_disagreement": {n: float(d) for n, d in zip(names, disagreement)},
+               "nfev": int(res.nfev), "njev": int(res.njev or 0),
                "status": int(res.status), "start": {n: float(np.exp(v)) for n, v in zip(names, x0)},
                "started_from": started_from,
                "grid": grid_note, "blocks": ["/".join(k) for k in resid.keys], "n_boot": int(len(boots)),

@@ -93,6 +93,31 @@ def test_twin_model_a_real_solver(twin_a):
     assert abs(fw.values["T"] / 10.0 - 1) < 0.01 and abs(fw.values["R"] / 1.0 - 1) < 0.01, fw.values
     assert fw.wall_time_s > eq.wall_time_s  # the forward fit pays solver runs
     assert fw.extra["solver_calls"] >= 3
+    assert fw.extra["jacobian_check_calls"] == 2  # the end-point check: one longer step per parameter
+    assert max(fw.extra["jacobian_disagreement"].values()) < 0.3, fw.extra["jacobian_disagreement"]
+
+
+def test_jacobian_check_flags_noise_and_passes_a_smooth_residual():
+    """The stop of a search is trusted only if the Jacobian survives a 10x longer step: a smooth
+    residual passes; the same residual with noise of 1e-3 (10x the fit's step) fails."""
+    from compare.fit.forward import CHECK_STEP, DIFF_STEP, _jacobian_problem, jacobian_disagreement
+    A = np.array([[1.0, 0.5], [0.2, 2.0], [-0.7, 0.3]])
+
+    def smooth(x):
+        return A @ x + 0.1 * np.sin(x).sum()
+
+    def noisy(x):
+        return smooth(x) + 1e-3 * np.sin(1e6 * np.asarray(x) @ [1.0, 1.7]) * np.array([1.0, -1.0, 0.5])
+
+    x = np.array([0.3, -0.2])
+    for resid, ok in ((smooth, True), (noisy, False)):
+        r = resid(x)
+        J = np.column_stack([(resid(x + DIFF_STEP * max(1, abs(x[i])) * np.eye(2)[i]) - r) / (DIFF_STEP * max(1, abs(x[i])))
+                             for i in range(2)])
+        d = jacobian_disagreement(resid, x, r, J, hi=np.array([np.inf, x[1] + 0.5 * CHECK_STEP]))
+        assert (d.max() < 0.01) if ok else (d.max() > 0.5), d
+        msgs = _jacobian_problem(["T", "R"], d)
+        assert (msgs == []) if ok else ("unresolved Jacobian" in msgs[0] and "not a verified minimum" in msgs[0])
 
 
 @pytest.mark.parametrize("slow", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["equation", "forward"])
