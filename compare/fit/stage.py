@@ -26,7 +26,7 @@ from compare.comparison.same_case import check_same_case
 from compare.fit.common import case_value, parse_free
 from compare.fit.equation import N_BOOT, fit_equation
 
-ALGO_VERSION = 3  # bump when a fit method changes, so older fit files count as stale
+ALGO_VERSION = 4  # bump when a fit method changes, so older fit files count as stale
 METHODS = ("equation", "forward", "both", "constitutive", "all")
 FIELD_SOURCES = ("cg", "seeds", "solve")  # coarse-grained DEM fields, or a solution (twin experiments)
 
