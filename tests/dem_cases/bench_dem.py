@@ -92,11 +92,18 @@ def tmp(tmp_path_factory):
     return tmp_path_factory.mktemp("bench_dem")
 
 
-def test_wrapper_overhead_vs_bare_liggghts(tmp):
+@pytest.fixture(scope="module")
+def kept_dump_run(tmp):
+    """One 8-cycle default-bed run with its LIGGGHTS dump kept: (wall time, output directory)."""
     case = make_case(tmp, "overhead", run__cycles=8)
     out = tmp / "overhead"
     wall, st, proc = dem(case, out, "--keep-dumps")
     assert proc.returncode == 0, proc.stderr
+    return wall, out
+
+
+def test_wrapper_overhead_vs_bare_liggghts(tmp, kept_dump_run):
+    wall, out = kept_dump_run
     bare_dir = tmp / "bare"
     shutil.copytree(out / "dem", bare_dir)
     for f in ("dump.particles", "log.liggghts", "screen.txt"):
@@ -107,15 +114,12 @@ def test_wrapper_overhead_vs_bare_liggghts(tmp):
     bare = time.time() - t
     RESULTS["overhead"] = {"granconv_dem_wall_s": wall, "bare_liggghts_wall_s": bare,
                            "overhead_fraction": (wall - bare) / bare, "grains": 761, "cycles": 8}
-    RESULTS["_dump"] = str(out / "dem" / "dump.particles")
 
 
-def test_reader_vs_mdanalysis(tmp):
+def test_reader_vs_mdanalysis(kept_dump_run):
     from dem_cases.dumpread import read_dump, read_dump_mdanalysis
 
-    dump = RESULTS.get("_dump")
-    if not dump or not Path(dump).is_file():
-        pytest.skip("needs the overhead run's dump")
+    dump = kept_dump_run[1] / "dem" / "dump.particles"
     # CPU time of this process: both readers are single-threaded, and the 2 cores are shared
     t, c = time.time(), time.process_time()
     d = read_dump(dump)
