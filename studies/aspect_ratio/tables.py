@@ -18,71 +18,86 @@ def change_label(r: dict) -> str:
     return ", ".join(f"{k.split('.')[-1]} = {v:g}" for k, v in r.get("extra", {}).items())
 
 
+def markdown_table(title: str, columns: list[tuple[str, object]], rows) -> list[str]:
+    """A titled markdown table: one (header, row -> cell text) per column."""
+    return [title, "", "| " + " | ".join(h for h, _ in columns) + " |", "|" + "---|" * len(columns)] + [
+        "| " + " | ".join(cell(r) for _, cell in columns) + " |" for r in rows]
+
+
+def metric(key: str, fmt: str = ".3f"):
+    return lambda r: _f(r["metrics"][key], fmt)
+
+
+def optional_metric(key: str):
+    return lambda r: _f(r["metrics"].get(key))
+
+
+CIRCULATION = ("max abs psi", metric("circulation", ".4g"))
+ROLLS = ("rolls (ccw/cw)", lambda r: _rolls(r["metrics"]))
+GRID = ("grid", lambda r: f"{r['nx']}×{r['nz']}")
+BOX = ("W×H", lambda r: f"{r['W']:g}×{r['H']:g}")
+CYCLES = ("C/A", lambda r: f"{r['cycles']}/{r['avg']}")
+
+
 def vertical_table(main: list[dict]) -> list[str]:
-    lines = ["### Vertical aspect ratio (W = 10)", "",
-             "| model | H/W | grid | rolls (ccw/cw) | max abs psi | psi-weighted z/H | psi share top half | "
-             "strongest roll z/H | highest roll z/H | lowest roll z/H | flux²-weighted z/H |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted([r for r in main if r["W"] == 10], key=lambda r: (r["model"], r["H"])):
-        m = r["metrics"]
-        lines.append(f"| {r['model']} | {r['H'] / r['W']:g} | {r['nx']}×{r['nz']} | {_rolls(m)} | "
-                     f"{_f(m['circulation'], '.4g')} | {_f(m['psi_weighted_height_frac'])} | "
-                     f"{_f(m['psi_share_top_half'])} | {_f(m['strongest_height_frac'])} | "
-                     f"{_f(m['highest_roll_height_frac'])} | {_f(m['lowest_roll_height_frac'])} | "
-                     f"{_f(m['flux_sq_weighted_height_frac'])} |")
-    return lines
+    cols = [("model", lambda r: r["model"]), ("H/W", lambda r: f"{r['H'] / r['W']:g}"), GRID, ROLLS, CIRCULATION,
+            ("psi-weighted z/H", metric("psi_weighted_height_frac")),
+            ("psi share top half", metric("psi_share_top_half")),
+            ("strongest roll z/H", metric("strongest_height_frac")),
+            ("highest roll z/H", metric("highest_roll_height_frac")),
+            ("lowest roll z/H", metric("lowest_roll_height_frac")),
+            ("flux²-weighted z/H", metric("flux_sq_weighted_height_frac"))]
+    rows = sorted([r for r in main if r["W"] == 10], key=lambda r: (r["model"], r["H"]))
+    return markdown_table("### Vertical aspect ratio (W = 10)", cols, rows)
 
 
 def horizontal_table(main: list[dict]) -> list[str]:
-    lines = ["### Horizontal aspect ratio (H = 10)", "",
-             "| model | W/H | grid | rolls (ccw/cw) | max abs psi | rolls > H from walls | "
-             "bulk max abs psi / max abs psi | psi-weighted wall distance / H | "
-             "strongest roll wall distance / H | strongest roll z/H |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted([r for r in main if r["H"] == 10], key=lambda r: (r["model"], r["W"])):
-        m = r["metrics"]
-        lines.append(f"| {r['model']} | {r['W'] / r['H']:g} | {r['nx']}×{r['nz']} | {_rolls(m)} | "
-                     f"{_f(m['circulation'], '.4g')} | {m['bulk_rolls']} | {_f(m['bulk_max_psi_ratio'])} | "
-                     f"{_f(m['psi_weighted_wall_dist_frac_H'])} | {_f(m['strongest_wall_dist_frac_H'])} | "
-                     f"{_f(m['strongest_height_frac'])} |")
-    return lines
+    cols = [("model", lambda r: r["model"]), ("W/H", lambda r: f"{r['W'] / r['H']:g}"), GRID, ROLLS, CIRCULATION,
+            ("rolls > H from walls", lambda r: str(r["metrics"]["bulk_rolls"])),
+            ("bulk max abs psi / max abs psi", metric("bulk_max_psi_ratio")),
+            ("psi-weighted wall distance / H", metric("psi_weighted_wall_dist_frac_H")),
+            ("strongest roll wall distance / H", metric("strongest_wall_dist_frac_H")),
+            ("strongest roll z/H", metric("strongest_height_frac"))]
+    rows = sorted([r for r in main if r["H"] == 10], key=lambda r: (r["model"], r["W"]))
+    return markdown_table("### Horizontal aspect ratio (H = 10)", cols, rows)
+
+
+def _strongest(r: dict) -> str:
+    m = r["metrics"]
+    s = m["rolls"][0] if m["rolls"] else {"wall_dist": float("nan"), "z": float("nan")}
+    return f"({_f(s['wall_dist'], '.2f')}, {_f(s['z'], '.2f')})"
 
 
 def convergence_table(ok: list[dict]) -> list[str]:
-    lines = ["### Convergence (grid N cells per length 10; cycles C, last A averaged)", "",
-             "| model | change | W×H | N | C/A | rolls | max abs psi | psi-weighted z/H | "
-             "psi-weighted wall dist / H | strongest roll (wall dist, z) | rel. stderr of mean flux | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    cols = [("model", lambda r: r["model"]), ("change", lambda r: change_label(r) or "-"), BOX,
+            ("N", lambda r: str(r["N"])), CYCLES, ("rolls", lambda r: str(r["metrics"]["n_rolls"])), CIRCULATION,
+            ("psi-weighted z/H", metric("psi_weighted_height_frac")),
+            ("psi-weighted wall dist / H", metric("psi_weighted_wall_dist_frac_H")),
+            ("strongest roll (wall dist, z)", _strongest),
+            ("rel. stderr of mean flux", lambda r: _f(r["flux_rel_stderr"], ".2g")),
+            ("wall s", lambda r: _f(r["wall_s"], ".0f"))]
     keys = {(r["model"], r["W"], r["H"]) for r in ok if r["study"] in ("grid", "cycles")}
-    for k in sorted(keys):
-        group = [r for r in ok if (r["model"], r["W"], r["H"]) == k]
-        for r in sorted(group, key=lambda r: (change_label(r), r["N"], r["cycles"])):
-            m = r["metrics"]
-            s = m["rolls"][0] if m["rolls"] else {"wall_dist": float("nan"), "z": float("nan")}
-            lines.append(f"| {r['model']} | {change_label(r) or '-'} | {r['W']:g}×{r['H']:g} | {r['N']} | "
-                         f"{r['cycles']}/{r['avg']} | {m['n_rolls']} | {_f(m['circulation'], '.4g')} | "
-                         f"{_f(m['psi_weighted_height_frac'])} | {_f(m['psi_weighted_wall_dist_frac_H'])} | "
-                         f"({_f(s['wall_dist'], '.2f')}, {_f(s['z'], '.2f')}) | "
-                         f"{_f(r['flux_rel_stderr'], '.2g')} | {_f(r['wall_s'], '.0f')} |")
-    return lines
+    rows = [r for k in sorted(keys)
+            for r in sorted([r for r in ok if (r["model"], r["W"], r["H"]) == k],
+                            key=lambda r: (change_label(r), r["N"], r["cycles"]))]
+    return markdown_table("### Convergence (grid N cells per length 10; cycles C, last A averaged)", cols, rows)
 
 
 def sensitivity_table(sens: list[dict]) -> list[str]:
-    lines = ["### Sensitivity of model B: a denser fill (mean density 0.5) and tau a decade either side", "",
-             "| change | W×H | N | C/A | rolls (ccw/cw) | max abs psi | psi-weighted z/H | strongest roll z/H | "
-             "bulk max abs psi / max abs psi | psi-weighted wall distance / H | strongest roll wall distance / H | "
-             "cycle-mean rho bottom / top | bed surface z/H | locked rows up to z/H | psi share in locked rows |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(sens, key=lambda r: (change_label(r), r["W"], r["H"], r["N"], r["cycles"])):
-        m = r["metrics"]
-        lines.append(f"| {change_label(r)} | {r['W']:g}×{r['H']:g} | {r['N']} | {r['cycles']}/{r['avg']} | "
-                     f"{_rolls(m)} | {_f(m['circulation'], '.4g')} | {_f(m['psi_weighted_height_frac'])} | "
-                     f"{_f(m['strongest_height_frac'])} | {_f(m['bulk_max_psi_ratio'])} | "
-                     f"{_f(m['psi_weighted_wall_dist_frac_H'])} | {_f(m['strongest_wall_dist_frac_H'])} | "
-                     f"{_f(m['rho_profile'][0])} / {_f(m['rho_profile'][-1])} | "
-                     f"{_f(m.get('bed_surface_frac'))} | {_f(m.get('locked_top_frac'))} | "
-                     f"{_f(m.get('psi_share_locked_rows'))} |")
-    return lines
+    cols = [("change", change_label), BOX, ("N", lambda r: str(r["N"])), CYCLES, ROLLS, CIRCULATION,
+            ("psi-weighted z/H", metric("psi_weighted_height_frac")),
+            ("strongest roll z/H", metric("strongest_height_frac")),
+            ("bulk max abs psi / max abs psi", metric("bulk_max_psi_ratio")),
+            ("psi-weighted wall distance / H", metric("psi_weighted_wall_dist_frac_H")),
+            ("strongest roll wall distance / H", metric("strongest_wall_dist_frac_H")),
+            ("cycle-mean rho bottom / top",
+             lambda r: f"{_f(r['metrics']['rho_profile'][0])} / {_f(r['metrics']['rho_profile'][-1])}"),
+            ("bed surface z/H", optional_metric("bed_surface_frac")),
+            ("locked rows up to z/H", optional_metric("locked_top_frac")),
+            ("psi share in locked rows", optional_metric("psi_share_locked_rows"))]
+    rows = sorted(sens, key=lambda r: (change_label(r), r["W"], r["H"], r["N"], r["cycles"]))
+    return markdown_table("### Sensitivity of model B: a denser fill (mean density 0.5) and tau a decade either side",
+                          cols, rows)
 
 
 def tables(res: list[dict]) -> str:
