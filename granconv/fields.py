@@ -5,8 +5,8 @@ treats DEM and continuum fields alike. Arrays are indexed [z, x] (rows up the bo
 columns across), phase-resolved ones [phase, z, x]; values in the paper's units, with
 density = solid volume fraction of the slab. See docs/formats.md.
 
-The files are netCDF4 (CF-1.10) written through xarray's h5netcdf backend: one group per
-average, each with its own coordinates, so `netCDF4.Dataset`, `xr.open_dataset(group=...)`
+The files are netCDF4 (CF-1.10), written with h5py in the layout of xarray's h5netcdf backend:
+one group per average, each with its own coordinates, so `netCDF4.Dataset`, `xr.open_dataset(group=...)`
 and `xr.open_datatree` open them without glue. `units` is the paper unit as scaled SI
 (cf_units parses it, e.g. "0.000397 m"), `paper_units` the paper's name for it.
 
@@ -178,28 +178,23 @@ def var_attrs(name: str, scale: SIScale | None, given: dict | None = None) -> di
     return out
 
 
-class _NetCDFView:
-    """The h5netcdf view of an open h5py file, kept per file while nothing else changes its groups."""
-    _views: dict = {}
+NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
+
+
+class _DimIds:
+    """The next netCDF dimension id of an open file (one past the largest _Netcdf4Dimid), kept per file."""
+    _next: dict = {}
 
     @classmethod
-    def of(cls, f: h5py.File, group: str):
-        import h5netcdf
-
-        hit = cls._views.get(id(f))
-        if hit is None or hit[0]() is not f or not f.id.valid or hit[2] != cls._signature(f, group):
-            hit = (weakref.ref(f), h5netcdf.File(f, "r+"), None)
-        cls._views[id(f)] = hit
+    def take(cls, f: h5py.File) -> int:
+        hit = cls._next.get(id(f))
+        if hit is None or hit[0]() is not f or not f.id.valid:
+            ids = [-1]
+            f.visititems(lambda _, o: ids.append(int(o.attrs.get("_Netcdf4Dimid", -1)))
+                         if isinstance(o, h5py.Dataset) else None)
+            hit = (weakref.ref(f), max(ids) + 1)
+        cls._next[id(f)] = (hit[0], hit[1] + 1)
         return hit[1]
-
-    @classmethod
-    def written(cls, f: h5py.File, group: str) -> None:
-        ref, nc, _ = cls._views[id(f)]
-        cls._views[id(f)] = (ref, nc, cls._signature(f, group))
-
-    @staticmethod
-    def _signature(f: h5py.File, group: str) -> tuple:
-        return tuple(f.keys()), (tuple(f[group].keys()) if group in f else ())
 
 
 def _coords(f: h5py.File, group: str, dims: tuple, lead: dict, scale: SIScale | None) -> dict:
@@ -225,31 +220,89 @@ def _coords(f: h5py.File, group: str, dims: tuple, lead: dict, scale: SIScale | 
             attrs.update(bounds="phase_bounds", convention=PHASE_CONVENTION)
             half = np.pi / len(vals)
             out["phase_bounds"] = (("phase", "nv"), np.stack([vals - half, vals + half], axis=1),
-                                   {"long_name": "bounds of the phase bins", "units": "rad"})
+                                   {"long_name": "bounds of the phase bins"})  # CF: the parent's units
         out[d] = ((d,), vals, attrs)
     return out
 
 
 def _put(f: h5py.File, group: str, variables: dict, lead: dict | None = None, encoding: dict | None = None,
          dims: tuple = ()) -> None:
-    """Write {name: (dims, data, attrs)} into `group` through xarray's h5netcdf store (netCDF4 layout)."""
-    import xarray as xr
-    from xarray.backends import H5NetCDFStore
+    """Write {name: (dims, data, attrs)} into `group` in the netCDF4 layout, with h5py alone.
 
+    The file is the one xarray's h5netcdf store wrote (tests/granconv/test_fields_cf.py compares them):
+    dimension ids in order of first use across the file, a dimension without a coordinate variable a
+    phony scale, coordinate and bounds variables without a fill value, other float variables with
+    _FillValue NaN and gzip-4 (unless `encoding` says otherwise)."""
     scale = si_scale(f)
     dims = tuple(dict.fromkeys((*dims, *(d for v in variables.values() for d in v[0]))))
     coords = _coords(f, group, dims, lead or {}, scale)
     bounds = {k: coords.pop(k) for k in [k for k in coords if k.endswith("_bounds")]}
-    ds = xr.Dataset({**variables, **bounds}, coords=coords)
-    for name in ds.variables:
-        if name in coords or name in bounds:
-            ds[name].encoding = {"_FillValue": None}
+    items = [(k, tuple(v[0]), np.asarray(v[1]), dict(v[2] or {}), k in variables)
+             for k, v in {**variables, **bounds, **coords}.items()]
+    g = f[group] if group in f else f.create_group(group)
+    scales = _dimensions(f, g, items, coords)
+    enc = {"compression": "gzip", "compression_opts": 4, **_h5_encoding(encoding or {})}
+    for name, vdims, data, attrs, plain in items:
+        fill = data.dtype.type(np.nan) if plain and np.issubdtype(data.dtype, np.floating) else None
+        fill = attrs.pop("_FillValue", fill)
+        if name in g:
+            ds = g[name]
+            ds[...] = data
         else:
-            ds[name].encoding = {"zlib": True, "complevel": 4, **(encoding or {})}
-    nc = _NetCDFView.of(f, group)
-    g = nc[group] if group in nc.groups else nc.create_group(group)
-    ds.dump_to_store(H5NetCDFStore(g, mode="r+"))
-    _NetCDFView.written(f, group)
+            ds = g.create_dataset(name, data=data, fillvalue=fill, **(enc if plain and data.shape else {}))
+            for n, d in enumerate(vdims):
+                ds.dims[n].attach_scale(scales[d][0])
+            ids = np.array([scales[d][1] for d in vdims], "int32")
+            if ids.size:
+                ds.attrs["_Netcdf4Coordinates"] = ids
+                ds.attrs["_Netcdf4Dimid"] = np.int32(ids[0])
+            if fill is not None:
+                ds.attrs["_FillValue"] = np.array([fill], data.dtype)
+        for k, v in attrs.items():
+            ds.attrs[k] = v
+
+
+def _dimensions(f: h5py.File, g: h5py.Group, items: list, coords: dict) -> dict:
+    """{dimension: (scale dataset, netCDF id)} for the dimensions `items` use; new ones made here:
+    the coordinate variable itself as its scale, else a phony float32 scale (as netCDF-C writes it)."""
+    sizes: dict = {}
+    for _, vdims, data, _, _ in items:
+        if data.ndim != len(vdims):
+            raise ValueError(f"{g.name}: data of shape {data.shape} does not match dimensions {vdims}")
+        sizes.update(zip(vdims, data.shape))
+    out = {}
+    for d, n in sizes.items():
+        if d in g:
+            ds = g[d]
+            if ds.shape[0] != n:
+                raise ValueError(f"Unable to update size for existing dimension {d!r} ({n} != {ds.shape[0]})")
+            out[d] = (ds, int(ds.attrs["_Netcdf4Dimid"]))
+            continue
+        dimid = _DimIds.take(f)
+        if d in coords:
+            ds = g.create_dataset(d, data=np.asarray(coords[d][1]))
+            ds.attrs["_Netcdf4Dimid"] = np.int32(dimid)
+            ds.make_scale(d)
+            ds.attrs["_Netcdf4Coordinates"] = np.array([dimid], "int32")
+        else:
+            ds = g.create_dataset(d, shape=(n,), dtype=">f4")
+            ds.attrs["_Netcdf4Dimid"] = np.int32(dimid)
+            ds.make_scale(NOT_A_VARIABLE + b"%10d" % n)
+        out[d] = (ds, dimid)
+    return out
+
+
+def _h5_encoding(encoding: dict) -> dict:
+    """netCDF4-python style encoding (zlib, complevel, chunksizes) → h5py's keywords."""
+    e = dict(encoding)
+    if e.pop("zlib", False):
+        e.setdefault("compression", "gzip")
+    level = e.pop("complevel", 0)
+    if level:
+        e["compression_opts"] = level
+    if "chunksizes" in e:
+        e["chunks"] = e.pop("chunksizes")
+    return e
 
 
 def write_grid(f: h5py.File, grid: Grid) -> None:
