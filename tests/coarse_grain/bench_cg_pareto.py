@@ -160,3 +160,131 @@ def test_bench_cg_pareto():
               f"  err rho {r['err_rho']:.4f}  v {r['err_v']:.4f}")
     print("knees:", json.dumps(knees, default=float))
     assert max(r["mass_rel_error"] for r in rows) < 1e-10  # the deposit conserves mass on every grid
+
+
+MESH = ((2, 1), (2, 2), (2, 4), (2, 8), (4, 1), (4, 2), (4, 4))  # (nodes per axis a grain is assigned to, m = dx/h)
+MESH_TOL = 1e-3  # relative, of ρ and of v in the bed: 25-35 x below the best errors above (particle noise)
+SIX = ("m", "jx", "jz", "kxx", "kxz", "kzz")
+
+
+def _mesh_errors(exact, mesh, bed):
+    """Max-norm errors relative to the exact field's maximum: ρ over the box, v = j/ρ over `bed` cells."""
+    e_rho = np.abs(mesh[0] - exact[0]).max() / np.abs(exact[0]).max()
+    v_ex = exact[1:, bed] / exact[0, bed]
+    v_me = mesh[1:, bed] / mesh[0, bed]
+    return float(e_rho), float(np.abs(v_me - v_ex).max() / np.abs(v_ex).max())
+
+
+def _mesh_accuracy(dep, meshes, xs, zs, amounts):
+    """Per frame (the worst of 20 frames) and for the mean of all frames (one bin), each mesh vs exact."""
+    from tests.helpers.cg_mesh import MeshDepositor  # noqa: F401 (numba: compiled when the bench runs)
+
+    out = {}
+    exact_mean = sum(dep.deposit(xs[f], zs[f], amounts[f]) for f in range(FRAMES)) / FRAMES
+    bed_mean = exact_mean[0] > 0.3 * exact_mean[0].max()
+    for key, md in meshes.items():
+        h = md.new_hist()
+        frame_err = [0.0, 0.0]
+        for f in range(FRAMES):
+            md.add(h, xs[f], zs[f], amounts[f])
+            if f < 20:
+                ex = dep.deposit(xs[f], zs[f], amounts[f])
+                one = md.new_hist()
+                md.add(one, xs[f], zs[f], amounts[f])
+                e = _mesh_errors(ex, md.fields(one), ex[0] > 0.3 * ex[0].max())
+                frame_err = [max(a, b) for a, b in zip(frame_err, e)]
+        mean = md.fields(h) / FRAMES
+        e_rho, e_v = _mesh_errors(exact_mean, mean, bed_mean)
+        out[key] = {"frame_err_rho": frame_err[0], "frame_err_v": frame_err[1], "mean_err_rho": e_rho,
+                    "mean_err_v": e_v, "mass_rel_error": float(abs(mean[0].sum() / exact_mean[0].sum() - 1))}
+    return out
+
+
+def _mesh_speed(dep, dep6, meshes, xs, zs, amounts, a6, repeats=5):
+    """Best CPU s (repeats interleaved, same frames): per frame the exact deposit of 3 and 6 fields and the
+    mesh assignment, per histogram the mesh convolution + fold; and the triad bandwidth (bytes per wall s)."""
+    from tests.helpers.cg_mesh import triad
+
+    sub = range(0, FRAMES, 4)
+    fns = {"exact_3": lambda: [dep.deposit(xs[f], zs[f], amounts[f]) for f in sub],
+           "exact_6": lambda: [dep6.deposit(xs[f], zs[f], a6[f]) for f in sub]}
+    hists = {k: md.new_hist() for k, md in meshes.items()}
+    for k, md in meshes.items():
+        fns[f"assign_{k}"] = lambda md=md, h=hists[k]: [md.add(h, xs[f], zs[f], amounts[f]) for f in sub]
+        fns[f"convolve_{k}"] = lambda md=md, h=hists[k]: md.fields(h)
+    for fn in fns.values():
+        fn()  # compile / load the caches
+    best = {k: np.inf for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.process_time()
+            fn()
+            best[k] = min(best[k], (time.process_time() - t) / (1 if k.startswith("convolve") else len(sub)))
+    n = 10_000_000
+    b, c, a = np.ones(n), np.ones(n), np.empty(n)
+    triad(a, b, c, 0.5)
+    t = min(_timed(lambda: triad(a, b, c, 0.5)) for _ in range(5))
+    return best, 24.0 * n / t
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def _mesh_rates(cpu, keys, n_grains):
+    """Particle-frames per CPU s: exact; mesh with every frame convolved (per-frame fields, what the stage needs
+    for σᵏ and the per-bin standard errors); and the frames one histogram must sum to beat the exact route / 1e7."""
+    out = {"exact_3_fields": n_grains / cpu["exact_3"], "exact_6_fields": n_grains / cpu["exact_6"]}
+    per_grain = 1.0 / 1e7
+    for k in keys:
+        ta, tc = cpu[f"assign_{k}"], cpu[f"convolve_{k}"]
+        out[f"mesh_{k}"] = {
+            "assign_only": n_grains / ta, "every_frame_convolved": n_grains / (ta + tc),
+            "convolve_ms_per_histogram": tc * 1e3,
+            "frames_per_histogram_to_beat_exact": tc / (cpu["exact_3"] - ta) if cpu["exact_3"] > ta else None,
+            "frames_per_histogram_for_1e7": tc / (n_grains * per_grain - ta) if n_grains * per_grain > ta else None}
+    return out
+
+
+@pytest.mark.bench
+def test_bench_cg_mesh():
+    """Fine-mesh route vs the exact deposit on the same frames of the known roll (Lucy w = 2 d, 64²)."""
+    from tests.helpers.cg_mesh import MeshDepositor
+
+    load0 = os.getloadavg()
+    vol = np.pi * D ** 2 / 4 * 0.9
+    xs, zs, vx, vz = _frames(np.random.default_rng(7))
+    amounts = np.stack([np.full_like(vx, vol), vol * vx, vol * vz], axis=2)
+    a6 = np.concatenate([amounts, np.stack([vol * vx * vx, vol * vx * vz, vol * vz * vz], axis=2)], axis=2)
+    grid = Grid(W, H, 64, 64)
+    dep = Depositor(grid, "lucy", 2 * D, SIX[:3], threads=1)
+    dep6 = Depositor(grid, "lucy", 2 * D, SIX, threads=1)
+    meshes = {f"order{o}_m{m}": MeshDepositor(dep, m, o) for o, m in MESH}
+    acc = _mesh_accuracy(dep, meshes, xs, zs, amounts)
+    cpu, bandwidth = _mesh_speed(dep, dep6, meshes, xs, zs, amounts, a6)
+    rates = _mesh_rates(cpu, meshes, N)
+    ok = [k for k in meshes if max(acc[k]["frame_err_rho"], acc[k]["frame_err_v"]) <= MESH_TOL]
+    chosen = min(ok, key=lambda k: cpu[f"assign_{k}"] + cpu[f"convolve_{k}"]) if ok else None
+    out = {"grains": N, "frames": FRAMES, "grid": "64 x 64 (+ ghost cells)", "kernel": "lucy w = 2 d (cut-off 4 d)",
+           "tolerance_relative_max_norm": MESH_TOL, "accuracy": acc, "rates_particle_frames_per_cpu_s": rates,
+           "cheapest_within_tolerance_per_frame": chosen, "triad_bytes_per_s": bandwidth,
+           "roofline_particle_frames_per_s_40_bytes_per_grain": bandwidth / 40.0,
+           "load_average_1_5_15_start": load0, "load_average_1_5_15_end": os.getloadavg()}
+    (ROOT / "docs" / "bench" / "cg_mesh.json").write_text(json.dumps(out, indent=2, default=float) + "\n")
+    print(f"\ncg mesh route vs exact (load {load0[0]:.1f} -> {os.getloadavg()[0]:.1f}; triad {bandwidth / 1e9:.1f} GB/s):")
+    print(f"  exact: 3 fields {rates['exact_3_fields']:.3g}, 6 fields {rates['exact_6_fields']:.3g} particle-frames/CPU-s")
+    for k in meshes:
+        r, a = rates[f"mesh_{k}"], acc[k]
+        print(f"  {k:10s} err frame rho {a['frame_err_rho']:.1e} v {a['frame_err_v']:.1e}, mean rho "
+              f"{a['mean_err_rho']:.1e} v {a['mean_err_v']:.1e} | assign {r['assign_only']:.3g}/s "
+              f"(x{r['assign_only'] / rates['exact_3_fields']:.2f} exact), convolve {r['convolve_ms_per_histogram']:.1f} ms,"
+              f" every frame {r['every_frame_convolved']:.3g}/s (x{r['every_frame_convolved'] / rates['exact_3_fields']:.3f}),"
+              f" frames/histogram to beat exact {r['frames_per_histogram_to_beat_exact']}, for 1e7 "
+              f"{r['frames_per_histogram_for_1e7']}")
+    print("  cheapest within tolerance per frame:", chosen)
+    assert max(a["mass_rel_error"] for a in acc.values()) < 1e-12  # every node and grain puts its amount on the grid
+    for m in (2, 4):  # bilinear assignment: the error falls as h² (at least 3x per halving of h)
+        assert acc[f"order2_m{m}"]["frame_err_rho"] < acc[f"order2_m{m // 2}"]["frame_err_rho"] / 3
+    assert max(acc["order4_m4"]["frame_err_rho"], acc["order4_m4"]["frame_err_v"]) < MESH_TOL
