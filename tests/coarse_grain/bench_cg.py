@@ -8,7 +8,8 @@ continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the l
   * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
     LIGGGHTS' 6 significant digits (what ingest stores), CPU per frame and size;
   * the whole `run_cg` stage, old (gzip store, numpy moments) vs new, particle-frames per second;
-  * start-up: a `granconv cg` process on an 8-frame store, wall and CPU.
+  * start-up: a `granconv cg` process on an 8-frame store, wall and CPU, beside the floor of any such
+    process (Python with numpy + h5py; one cached numba function called).
 CPU times (process_time, getrusage) are reported beside wall times: the machine is shared.
 """
 import json
@@ -233,22 +234,43 @@ def _stage(tmp_path, case, W, H, d, n, u_mm):
             "fixed_cpu_s_new": fixed["new"], "fields_identical_old_new": same}
 
 
-def _startup(tmp_path, case, W, H, d, n, u_mm):
-    """A `granconv cg` process on a store of 2 used cycles x 4 frames: nearly all of it is start-up."""
-    store = _stage_store(tmp_path, case, W, H, d, n, u_mm, 3, 4, "none")
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "granconv", "cg", str(store), "--out", str(tmp_path / "s.h5"), "--force",
-           "--no-progress"]
+FLOOR = """import numba, numpy as np
+@numba.njit(cache=True)
+def f(a):
+    return a.sum()
+f(np.ones(3))
+"""
+
+
+def _child_cpu(cmd, env, repeats=3):
+    """Best wall and CPU seconds (user + system) of a child process over `repeats` runs (after one warm run)."""
     subprocess.run(cmd, env=env, check=True, capture_output=True)  # warm the numba cache and the page cache
     walls, cpus = [], []
-    for _ in range(3):
+    for _ in range(repeats):
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(cmd, env=env, check=True, capture_output=True)
         walls.append(time.perf_counter() - t)
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpus.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
-    return {"wall_s_min": min(walls), "cpu_s_min": min(cpus), "frames": 8, "goal_s": 1.0}
+    return min(walls), min(cpus)
+
+
+def _startup(tmp_path, case, W, H, d, n, u_mm):
+    """A `granconv cg` process on a store of 2 used cycles x 4 frames (nearly all of it start-up), beside the
+    floor any such process pays: Python with numpy + h5py, and one cached numba function called (numba's
+    import and its registries, which import scipy.linalg)."""
+    store = _stage_store(tmp_path, case, W, H, d, n, u_mm, 3, 4, "none")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "granconv", "cg", str(store), "--out", str(tmp_path / "s.h5"), "--force",
+           "--no-progress"]
+    (tmp_path / "floor_numba.py").write_text(FLOOR)
+    out = {"frames": 8, "goal_s": 1.0}
+    for key, c in (("granconv_cg", cmd), ("python_numpy_h5py", [sys.executable, "-c", "import numpy, h5py"]),
+                   ("python_numba_cached_call", [sys.executable, str(tmp_path / "floor_numba.py")])):
+        out[f"{key}_wall_s_min"], out[f"{key}_cpu_s_min"] = _child_cpu(c, env)
+    out["wall_s_min"], out["cpu_s_min"] = out["granconv_cg_wall_s_min"], out["granconv_cg_cpu_s_min"]
+    return out
 
 
 @pytest.mark.bench
