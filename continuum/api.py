@@ -118,7 +118,7 @@ def _fields_from_U(U: np.ndarray, grid: Grid, floor: float) -> dict:
     """ρ, j, v of states or averages; with an energy equation also E and the granular temperature T_g.
 
     Averages of an energy model carry ⟨ρT⟩ as a fifth component (`Scheme.averaged`): T_g = ⟨ρT⟩/⟨ρ⟩, the
-    coarse-graining's definition; a state (four components) gives T = (E − |j|²/2ρ)/ρ."""
+    coarse-graining's definition; a state (four components) gives T = (E − |j|²/2ρ)/ρ (no cold energy)."""
     rho, jx, jz = U[..., 0, :, :], U[..., 1, :, :], U[..., 2, :, :]
     out = {"rho": rho, "jx": jx, "jz": jz, "vx": velocity(rho, jx, floor), "vz": velocity(rho, jz, floor)}
     if U.shape[-3] >= 4:
@@ -223,6 +223,8 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
     verdict = judge.verdict()
     floor = float(case["cg"]["density_floor"])
     mean_U, phase_U, point_U, samples, kind, conv = _averaged(res, verdict, opts)
+    if run_scheme.has_energy and len(res.snaps):  # states → with ρT (a cold energy is not temperature)
+        res.snaps = np.stack([run_scheme.averaged(u) for u in res.snaps])
     if column:
         widen = lambda a: np.repeat(a, grid.nx, axis=-1)  # noqa: E731
         res.U, res.snaps, mean_U, phase_U = widen(res.U), widen(res.snaps), widen(mean_U), widen(phase_U)

@@ -127,6 +127,6 @@ def initial_state(model, grid, mean_density: float, amplitude: float = 0.0, peri
     model.check_initial(rho)
     U = np.zeros((model.nvar, grid.nz, grid.nx))
     U[0] = rho
-    if model.has_energy:  # at rest at the initial temperature: E = ρ T0
-        U[3] = rho * model.T_initial
+    if model.has_energy:  # at rest at the initial temperature: E = ρ(T0 + e_c(ρ))
+        U[3] = rho * (model.T_initial + model.cold_energy_of(rho))
     return U

@@ -22,7 +22,11 @@ with the Runge–Kutta weights (the discrete energy budget, closed to round-off)
 scheme can make E − |ρv|²/2ρ < 0 where a cold bed moves fast (the internal energy is a small
 difference there); the energy it adds is the budget's fourth term, reported, never hidden.
 
-The laws (eos, transport, cooling, wall_loss) are arguments (see `continuum.fv.jit`).
+A model may store a cold (temperature-independent) part of its internal energy, e_c(ρ) per unit mass
+(`cold_energy`; none: 0): E = ρ(T + e_c(ρ) + |v|²/2), so that a barotropic pressure P_c(ρ) with
+de_c/dρ = P_c/ρ² exchanges its work with e_c, not with T (model C's elastic contacts).
+
+The laws (eos, transport, cooling, wall_loss, cold_energy) are arguments (see `continuum.fv.jit`).
 """
 from __future__ import annotations
 
@@ -38,15 +42,16 @@ _OPTS = dict(cache=True, error_model="numpy")
 
 
 @numba.njit(**_OPTS)
-def padded_primitives(eos, transport, U, p, rmax, periodic, Q):
-    """Q[0..8] = ρ, vx, vz, T, P, c, μ, λ, κ on the (nz+2, nx+2) grid with wall / periodic ghosts."""
+def padded_primitives(eos, transport, cold, U, p, rmax, periodic, Q):
+    """Q[0..8] = ρ, vx, vz, T, P, c, μ, λ, κ on the (nz+2, nx+2) grid with wall / periodic ghosts
+    (T = E/ρ − |v|²/2 − e_c(ρ), the model's cold energy e_c)."""
     nz, nx = U.shape[1], U.shape[2]
     for k in range(nz):
         for i in range(nx):
             r = U[0, k, i]
             u = U[1, k, i] / r
             w = U[2, k, i] / r
-            T = U[3, k, i] / r - 0.5 * (u * u + w * w)
+            T = U[3, k, i] / r - 0.5 * (u * u + w * w) - cold(r, p)
             Q[0, k + 1, i + 1] = r
             Q[1, k + 1, i + 1] = u
             Q[2, k + 1, i + 1] = w
@@ -83,12 +88,12 @@ def padded_primitives(eos, transport, U, p, rmax, periodic, Q):
 
 
 @numba.njit(inline="always")
-def rusanov4(rL, nL, tL, TL, PL, rR, nR, tR, TR, PR, a):
-    """Rusanov flux (mass, normal and tangential momentum, energy) of face states L, R."""
+def rusanov4(rL, nL, tL, TL, PL, cL, rR, nR, tR, TR, PR, cR, a):
+    """Rusanov flux (mass, normal and tangential momentum, energy) of face states L, R (c: cold energies)."""
     mL = rL * nL
     mR = rR * nR
-    EL = rL * (TL + 0.5 * (nL * nL + tL * tL))
-    ER = rR * (TR + 0.5 * (nR * nR + tR * tR))
+    EL = rL * (TL + cL + 0.5 * (nL * nL + tL * tL))
+    ER = rR * (TR + cR + 0.5 * (nR * nR + tR * tR))
     f0 = 0.5 * (mL + mR) - 0.5 * a * (rR - rL)
     f1 = 0.5 * (mL * nL + PL + mR * nR + PR) - 0.5 * a * (mR - mL)
     f2 = 0.5 * (mL * tL + mR * tR) - 0.5 * a * (rR * tR - rL * tL)
@@ -97,7 +102,7 @@ def rusanov4(rL, nL, tL, TL, PL, rR, nR, tR, TR, PR, a):
 
 
 @numba.njit(inline="always")
-def face_flux(eos, wall_loss, Q, S, kL, iL, kR, iR, dn, dt_, n_is_x, wall, p):
+def face_flux(eos, wall_loss, cold, Q, S, kL, iL, kR, iR, dn, dt_, n_is_x, wall, p):
     """Total flux (ρ, normal mom., tangential mom., E) through the face between cells L and R (padded
     indices), normal along x (n_is_x) or z. S holds the limited slopes along the normal, [4, nz+2, nx+2].
     `wall` = −1: L is a ghost (wall on the low side), +1: R is a ghost, 0: interior."""
@@ -142,7 +147,7 @@ def face_flux(eos, wall_loss, Q, S, kL, iL, kR, iR, dn, dt_, n_is_x, wall, p):
     a = max(abs(Q[vn, kL, iL]) + Q[5, kL, iL], abs(Q[vn, kR, iR]) + Q[5, kR, iR])
     PL, _c = eos(rL, TL, p)
     PR, _c = eos(rR, TR, p)
-    f0, f1, f2, f3 = rusanov4(rL, nL, tL, TL, PL, rR, nR, tR, TR, PR, a)
+    f0, f1, f2, f3 = rusanov4(rL, nL, tL, TL, PL, cold(rL, p), rR, nR, tR, TR, PR, cold(rR, p), a)
     vnf = 0.5 * (Q[vn, kL, iL] + Q[vn, kR, iR])
     vtf = 0.5 * (Q[vt, kL, iL] + Q[vt, kR, iR])
     kap = 0.5 * (Q[8, kL, iL] + Q[8, kR, iR])
@@ -168,10 +173,10 @@ def limited_slopes(Q, S, n_is_x, periodic):
 
 
 @numba.njit(**_OPTS)
-def energy_rhs(eos, transport, cooling, wall_loss, U, out, budget, Q, S, dx, dz, ax, az, p, rmax, periodic):
+def energy_rhs(eos, transport, cooling, wall_loss, cold, U, out, budget, Q, S, dx, dz, ax, az, p, rmax, periodic):
     """out = L(U) (overwrites), budget[0:3] = (∫ρv·a, ∫D, ∮ wall losses); Q [9, nz+2, nx+2], S [4, …] scratch."""
     nz, nx = U.shape[1], U.shape[2]
-    padded_primitives(eos, transport, U, p, rmax, periodic, Q)
+    padded_primitives(eos, transport, cold, U, p, rmax, periodic, Q)
     work = 0.0
     diss = 0.0
     for k in range(nz):
@@ -195,7 +200,7 @@ def energy_rhs(eos, transport, cooling, wall_loss, U, out, budget, Q, S, dx, dz,
                 wall = -1 if f == 0 else (1 if f == nx else 0)
             elif f == nx:
                 continue  # the wrap face is face 0, counted at both ends
-            f0, fn, ft, fe, lost = face_flux(eos, wall_loss, Q, S, k, f, k, f + 1, dx, dz, True, wall, p)
+            f0, fn, ft, fe, lost = face_flux(eos, wall_loss, cold, Q, S, k, f, k, f + 1, dx, dz, True, wall, p)
             walls += lost * dz
             for c, sgn in ((f - 1, 1.0), (f, -1.0)):  # cell left of the face (grid index f-1), right (f)
                 cc = c
@@ -212,7 +217,7 @@ def energy_rhs(eos, transport, cooling, wall_loss, U, out, budget, Q, S, dx, dz,
     for f in range(0, nz + 1):
         wall = -1 if f == 0 else (1 if f == nz else 0)
         for i in range(1, nx + 1):
-            f0, fn, ft, fe, lost = face_flux(eos, wall_loss, Q, S, f, i, f + 1, i, dz, dx, False, wall, p)
+            f0, fn, ft, fe, lost = face_flux(eos, wall_loss, cold, Q, S, f, i, f + 1, i, dz, dx, False, wall, p)
             walls += lost * dx
             if f >= 1:
                 out[0, f - 1, i - 1] -= f0 / dz
@@ -230,7 +235,7 @@ def energy_rhs(eos, transport, cooling, wall_loss, U, out, budget, Q, S, dx, dz,
 
 
 @numba.njit(**_OPTS)
-def energy_scan(eos, transport, cooling, U, p, rmax, idx, idz):
+def energy_scan(eos, transport, cooling, cold, U, p, rmax, idx, idz):
     """(advective + cooling rate, diffusive rate, k, i, bad code) of a state; codes as `Scheme.scan`, 4: T ≤ 0.
 
     Advective: (|vx| + c)/dx + (|vz| + c)/dz plus the cooling rate D/(ρT) (keeps T positive under the
@@ -248,7 +253,7 @@ def energy_scan(eos, transport, cooling, U, p, rmax, idx, idz):
                 return best, diff, k, i, 2
             u = U[1, k, i] / r
             w = U[2, k, i] / r
-            T = U[3, k, i] / r - 0.5 * (u * u + w * w)
+            T = U[3, k, i] / r - 0.5 * (u * u + w * w) - cold(r, p)
             if not (math.isfinite(r) and math.isfinite(u) and math.isfinite(w) and math.isfinite(T)):
                 return best, diff, k, i, 1
             if r >= rmax:
@@ -271,8 +276,8 @@ def energy_scan(eos, transport, cooling, U, p, rmax, idx, idz):
 
 
 @numba.njit(**_OPTS)
-def temperature_floor(U, t_min):
-    """Raise E where T < t_min to ρ(t_min + |v|²/2) (in place); returns the energy added (sum over cells)
+def temperature_floor(cold, U, t_min, p):
+    """Raise E where T < t_min to ρ(t_min + e_c(ρ) + |v|²/2) (in place); returns the energy added (sum over cells)
     and the number of cells raised. Cells with ρ ≤ 0 or NaN are left for the state scan to report."""
     nz, nx = U.shape[1], U.shape[2]
     added = 0.0
@@ -283,7 +288,7 @@ def temperature_floor(U, t_min):
             if not r > 0.0:
                 continue
             kin = 0.5 * (U[1, k, i] ** 2 + U[2, k, i] ** 2) / r
-            e_min = r * t_min + kin
+            e_min = r * (t_min + cold(r, p)) + kin
             if U[3, k, i] < e_min:
                 added += e_min - U[3, k, i]
                 U[3, k, i] = e_min
@@ -296,22 +301,23 @@ for _kernel in (padded_primitives, limited_slopes, energy_rhs, energy_scan, temp
 
 
 class EnergyKernels:
-    """The energy-model kernels bound to one model's laws (eos, transport, cooling, wall_loss)."""
+    """The energy-model kernels bound to one model's laws (eos, transport, cooling, wall_loss, cold energy)."""
 
     def __init__(self, model, grid):
         self.eos = kernel_eos(model.eos)
         self.transport = kernel_eos(model.transport)
         self.cooling = kernel_eos(model.cooling)
         self.wall_loss = kernel_eos(model.wall_loss)
+        self.cold = kernel_eos(model.cold_energy)
         self.Q = np.zeros((9, grid.nz + 2, grid.nx + 2))
         self.S = np.zeros((4, grid.nz + 2, grid.nx + 2))
 
     def rhs(self, U, out, budget, dx, dz, ax, az, p, rmax, periodic):
-        energy_rhs(self.eos, self.transport, self.cooling, self.wall_loss, U, out, budget, self.Q, self.S,
+        energy_rhs(self.eos, self.transport, self.cooling, self.wall_loss, self.cold, U, out, budget, self.Q, self.S,
                    dx, dz, ax, az, p, rmax, periodic)
 
-    def floor(self, U, t_min):
-        return temperature_floor(U, t_min)
+    def floor(self, U, t_min, p):
+        return temperature_floor(self.cold, U, t_min, p)
 
     def scan(self, U, p, rmax, idx, idz):
-        return energy_scan(self.eos, self.transport, self.cooling, U, p, rmax, idx, idz)
+        return energy_scan(self.eos, self.transport, self.cooling, self.cold, U, p, rmax, idx, idz)

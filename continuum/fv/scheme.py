@@ -114,7 +114,7 @@ class Scheme:
                 b_out = np.zeros(4)
                 b_out[:3] = dt * self.stage_budget
                 self._b_last = b * (carried + b_out) / d
-                added, count = self.ek.floor(out, self.t_min)
+                added, count = self.ek.floor(out, self.t_min, self.p)
                 self._b_last[3] += added * self.grid.dx * self.grid.dz
                 self.floor_cells += count
             return out
@@ -151,11 +151,12 @@ class Scheme:
 
     def averaged(self, U: np.ndarray) -> np.ndarray:
         """What the time loop averages: U itself, or with an energy equation [ρ, ρvx, ρvz, E, ρT]
-        (the internal energy ρT = E − |ρv|²/2ρ, so that mean temperatures are ⟨ρT⟩/⟨ρ⟩ as in the
+        (the thermal energy ρT = E − |ρv|²/2ρ − ρe_c(ρ), so that mean temperatures are ⟨ρT⟩/⟨ρ⟩ as in the
         coarse-graining, without the velocity variance within the averaging window)."""
         if not self.has_energy:
             return U
-        return np.concatenate([U, (U[3] - 0.5 * (U[1] ** 2 + U[2] ** 2) / U[0])[None]])
+        cold = U[0] * self.model.cold_energy_of(U[0])
+        return np.concatenate([U, (U[3] - 0.5 * (U[1] ** 2 + U[2] ** 2) / U[0] - cold)[None]])
 
     def viscous_rate(self) -> float:
         """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)

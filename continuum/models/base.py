@@ -23,6 +23,9 @@ all module-level numba functions of (ρ, T, p) called by `continuum.fv.kernels_e
 `wall_loss` → the energy flux into a wall; `pressure_slope(ρ, T, p)` = ∂P/∂ρ|_T and
 `initial_temperature(values)` give the initial bed at rest (isothermal, hydrostatic);
 `temperature_floor(values)` the T the scheme keeps the state above (see `kernels_energy`).
+Optional: `cold_energy(ρ, p)` → e_c, a temperature-independent part of the internal energy per unit
+mass (E = ρ(T + e_c + |v|²/2); the work of a barotropic pressure P_c with de_c/dρ = P_c/ρ² goes into
+e_c, not T); without it e_c = 0. It must take arrays as well as numbers (branch-free numpy).
 
 `DeclaredModel(declaration, case)` is that object for a model file `continuum/models/<name>.py`
 (see `continuum.models` for what a declaration holds).
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from granconv.errors import InputError
@@ -135,6 +139,12 @@ def parameter_values(decl, case: dict) -> dict:
     return checked_values(decl, resolve(values, case) if resolve else values)
 
 
+@numba.njit(cache=True)
+def no_cold_energy(rho, p):
+    """e_c = 0: all of the internal energy is thermal (a model without `cold_energy`)."""
+    return 0.0 * rho
+
+
 def body_force_of(decl, t: float, gamma: float) -> tuple[float, float]:
     """The model's body force (none declared: no body force)."""
     f = getattr(decl, "body_force", None)
@@ -162,6 +172,12 @@ class DeclaredModel(ModelBase):
             self.transport, self.cooling, self.wall_loss = decl.transport, decl.cooling, decl.wall_loss
             self.T_initial = float(decl.initial_temperature(self.values))
             self.temperature_floor = float(decl.temperature_floor(self.values))
+            self.cold_energy = getattr(decl, "cold_energy", no_cold_energy)
+
+    def cold_energy_of(self, rho):
+        """The model's cold energy per unit mass e_c(ρ) on an array (0 when the model declares none)."""
+        f = getattr(self.cold_energy, "py_func", self.cold_energy)
+        return f(np.asarray(rho, float), self.eos_params) + 0.0 * np.asarray(rho, float)
 
     def __getattr__(self, name):  # parameter values as attributes: m.T, m.tau
         values = self.__dict__.get("values", {})

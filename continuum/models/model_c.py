@@ -59,6 +59,7 @@ import numpy as np
 from granconv.errors import InputError
 from granconv.schema import parameter
 
+NU_F, NU_C = 0.69, 0.82  # disks: freezing and random close packing (Torquato 1995)
 NAME = "C"
 SECTION = "model_c"
 TITLE = "model C: granular hydrodynamics of inelastic disks (Enskog closures, temperature equation)"
@@ -74,15 +75,21 @@ PARAMETERS = {
                                            doc="disk area fraction ν per solid fraction ρ (default: slab geometry)"),
     "mfp_max": parameter(None, 0.0, 1e9, lo_open=True, optional=True, units="g/ω²",
                          doc="mean free path beyond which transport is limited (default: smaller box side)"),
+    "jamming_fraction": parameter(None, NU_F, 1.0, lo_open=True, hi_open=True, optional=True, units="1",
+                                  doc="projected area fraction ν_J where the grains jam (default: the slab's, `jamming_fraction`)"),
+    "contact_modulus": parameter(None, 0.0, 1e15, optional=True, units="(g/ω)²",
+                                 doc="Hertz contact stiffness E*/(ρ_s (g/ω)²) (default: grains.youngs_modulus_pa, "
+                                     "poisson_ratio, density_kg_m3; 0: rigid disks, no contact pressure)"),
     "T_initial": parameter(None, 0.0, 1e6, lo_open=True, optional=True, units="(g/ω)²",
                            doc="temperature of the initial bed at rest (default: Γ²/2, 1 at Γ = 0)"),
 }
 
 # indices into the parameter array p
-E, EW, SIGMA, KNU, LCAP = 0, 1, 2, 3, 4
+E, EW, SIGMA, KNU, LCAP, NUJ, KC, IKC = 0, 1, 2, 3, 4, 5, 6, 7
 SQRT_PI = math.sqrt(math.pi)
-NU_F, NU_C = 0.69, 0.82  # disks: freezing and random close packing (Torquato 1995)
 G0_F = (1.0 - 7.0 / 16.0 * NU_F) / ((1.0 - NU_F) * (1.0 - NU_F))  # Henderson's g0 at ν_f
+Z_J = 4.0  # contacts per grain at the isostatic jamming point of frictionless disks (O'Hern et al. 2003)
+X_SERIES = 0.025  # below this compression the elastic energy is summed as its series (no cancellation)
 
 
 def area_fraction_per_density(case: dict) -> float:
@@ -95,8 +102,27 @@ def area_fraction_per_density(case: dict) -> float:
     return 1.5 * gap / d * (1 + s * s / 3) / (1 + s * s)
 
 
+def jamming_fraction(case: dict) -> float:
+    """ν_J of the slab in projection: disks jam at ν_c; spheres in a gap G < 2d jam with each compressed
+    contact pushed to opposite walls, at the projected distance √(d² − (G − d)²): ν_J = ν_c/(1 − ((G − d)/d)²)."""
+    if "box" not in case or area_fraction_per_density(case) == 1.0:
+        return NU_C
+    w = case["box"]["gap_mm"] / case["grains"]["diameter_mm"] - 1.0
+    return NU_C / (1.0 - w * w)
+
+
+def contact_modulus(case: dict) -> float:
+    """K = E*/(ρ_s (g/ω)²), E* = E/(2(1 − ν_p²)): the Hertz contact of two equal grains in paper units
+    (0 without grains in the case: rigid disks)."""
+    g, d = case.get("grains", {}), case.get("derived", {})
+    if "youngs_modulus_pa" not in g or "unit_velocity_m_per_s" not in d:
+        return 0.0
+    e_star = g["youngs_modulus_pa"] / (2.0 * (1.0 - g["poisson_ratio"] ** 2))
+    return e_star / (g["density_kg_m3"] * d["unit_velocity_m_per_s"] ** 2)
+
+
 def resolve(values: dict, case: dict) -> dict:
-    """Defaults from the case: the grains' restitutions and diameter, the slab geometry, the box."""
+    """Defaults from the case: the grains' restitutions, diameter and stiffness, the slab geometry, the box."""
     g, d = case.get("grains", {}), case.get("derived", {})
     out = dict(values)
     if out["restitution"] is None:
@@ -112,14 +138,19 @@ def resolve(values: dict, case: dict) -> dict:
     if out["T_initial"] is None:
         gamma = float(case.get("drive", {}).get("gamma", 0.0))
         out["T_initial"] = 0.5 * gamma * gamma if gamma > 0 else 1.0
+    if out["jamming_fraction"] is None:
+        out["jamming_fraction"] = jamming_fraction(case)
+    if out["contact_modulus"] is None:
+        out["contact_modulus"] = contact_modulus(case)
     return {k: float(v) for k, v in out.items()}
 
 
 def eos_parameters(values: dict) -> np.ndarray:
-    """[e, e_w, σ, ν/ρ, √(2/π)·ℓmax] (indices E, EW, SIGMA, KNU, LCAP)."""
+    """[e, e_w, σ, ν/ρ, √(2/π)·ℓmax, ν_J, K, 1/K] (indices E … IKC; 1/K = 0 for rigid grains)."""
+    k = values["contact_modulus"]
     return np.array([values["restitution"], values["wall_restitution"], values["diameter"],
-                     values["area_fraction_per_density"], math.sqrt(2 / math.pi) * values["mfp_max"]],
-                    dtype=np.float64)
+                     values["area_fraction_per_density"], math.sqrt(2 / math.pi) * values["mfp_max"],
+                     values["jamming_fraction"], k, 1.0 / k if k > 0 else 0.0], dtype=np.float64)
 
 
 def viscosity(values: dict) -> tuple[float, float]:
@@ -133,8 +164,9 @@ def body_force(t: float, gamma: float) -> tuple[float, float]:
 
 
 def rho_max(values: dict) -> float:
-    """Random close packing of the law: ν = ν_c (g0 diverges)."""
-    return NU_C / values["area_fraction_per_density"]
+    """Rigid grains: the jamming fraction (g0 diverges there); soft grains: a projected area fraction of 1."""
+    top = values["jamming_fraction"] if values["contact_modulus"] == 0.0 else 1.0
+    return top / values["area_fraction_per_density"]
 
 
 def resolution(model, width: float, height: float) -> tuple[int, int]:
@@ -154,46 +186,94 @@ def temperature_floor(values: dict) -> float:
 
 
 @numba.njit(cache=True)
-def g0(nu):
-    """Contact value of disks: Henderson's up to ν_f, then ∝ 1/(ν_c − ν) (Torquato 1995); branch-free,
-    so that it takes arrays as well as numbers: H(min(ν, ν_f))·(ν_c − ν_f)/(ν_c − max(ν, ν_f))."""
-    lo = np.minimum(nu, NU_F)
-    return (1.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo)) * (NU_C - NU_F) / (NU_C - np.maximum(nu, NU_F))
+def soft_gap(T, p):
+    """Δν_T = 2ν_J·δ_T/d, δ_T/d = ((5π/16) T/K)^{2/5}: the Hertz overlap of a collision at relative normal
+    speed² 2T, as a compression of the packing (affine, δ/d = Δν/2ν_J); 0 for rigid grains (1/K = 0)."""
+    return 2.0 * p[NUJ] * (5.0 * math.pi / 16.0 * np.maximum(T, 0.0) * p[IKC]) ** 0.4
 
 
 @numba.njit(cache=True)
-def g0_slope(nu):
-    """dg0/dν: (2 − 7/16 − 7ν/16)/(1 − ν)³ below ν_f, g0(ν_f)(ν_c − ν_f)/(ν_c − ν)² above."""
-    below = (nu <= NU_F) * 1.0
+def contact_value(nu, T, p):
+    """(g0, ∂g0/∂ν, T ∂g0/∂T): Henderson's H(ν) up to ν_f, then Torquato's pole at the slab's ν_J, softened by
+    the collisional overlap h = `soft_gap`: H(ν_f)·D(ν_f)/D(ν), D = h + (d + √(d² + h²))/2, d = ν_J − ν
+    (D = max(d, 0) + h to within h; smooth; for rigid grains, h = 0, Torquato's pole). Branch-free (arrays)."""
     lo, hi = np.minimum(nu, NU_F), np.maximum(nu, NU_F)
-    return (below * (2.0 - 7.0 / 16.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo) * (1.0 - lo))
-            + (1.0 - below) * G0_F * (NU_C - NU_F) / ((NU_C - hi) * (NU_C - hi)))
+    below = (nu <= NU_F) * 1.0
+    h = soft_gap(T, p)
+    a, d = p[NUJ] - NU_F, p[NUJ] - hi
+    ra, rd = np.sqrt(a * a + h * h), np.sqrt(d * d + h * h)
+    num, den = h + 0.5 * (a + ra), h + 0.5 * (d + rd)
+    hen = (1.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo))
+    g = hen * num / den
+    slope = (below * (2.0 - 7.0 / 16.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo) * (1.0 - lo))
+             + (1.0 - below) * g * 0.5 * (1.0 + d / rd) / den)
+    dh = 0.4 * h  # T dh/dT
+    t_slope = g * dh * ((1.0 + 0.5 * h / ra) / num - (1.0 + 0.5 * h / rd) / den)
+    return g, slope, t_slope
+
+
+@numba.njit(cache=True)
+def g0(nu, T, p):
+    """Contact value of the grains (see `contact_value`)."""
+    return contact_value(nu, T, p)[0]
+
+
+@numba.njit(cache=True)
+def contact_pressure(rho, p):
+    """(P_c, dP_c/dρ): the elastic pressure of jammed Hertz grains, P_c = (Z_J/π) K ρ x^{3/2},
+    x = max(ν − ν_J, 0)/(2ν_J) (the affine overlap δ/d of the compressed slab; see the module notes)."""
+    x = np.maximum(p[KNU] * rho - p[NUJ], 0.0) / (2.0 * p[NUJ])
+    s = np.sqrt(x)
+    a = Z_J / math.pi * p[KC]
+    return a * rho * x * s, a * (x * s + 1.5 * rho * s * p[KNU] / (2.0 * p[NUJ]))
+
+
+@numba.njit(cache=True)
+def cold_energy(rho, p):
+    """Elastic energy per unit mass e_c(ρ) = ∫ P_c/ρ² dρ from ν_J: with A = (Z_J/π)K, x as `contact_pressure`,
+    e_c = A[(2/3)x^{3/2} − √x + arctan(√(2x))/√2] = 2A x^{5/2} Σ_k (−2x)^k/(k + 5/2) (the series below X_SERIES)."""
+    x = np.maximum(p[KNU] * rho - p[NUJ], 0.0) / (2.0 * p[NUJ])
+    a = Z_J / math.pi * p[KC]
+    xs, xc = np.minimum(x, X_SERIES), np.maximum(x, X_SERIES)
+    total = 0.0 * xs
+    term = 1.0 + 0.0 * xs
+    for k in range(12):
+        total = total + term / (k + 2.5)
+        term = term * (-2.0 * xs)
+    series = 2.0 * a * xs * xs * np.sqrt(xs) * total
+    sc = np.sqrt(xc)
+    closed = a * (2.0 / 3.0 * xc * sc - sc + np.arctan(math.sqrt(2.0) * sc) / math.sqrt(2.0))
+    use = (x < X_SERIES) * 1.0
+    return use * series + (1.0 - use) * closed
 
 
 @numba.njit(cache=True)
 def pressure_slope(rho, T, p):
-    """∂P/∂ρ at fixed T = T[Z + (1 + e)ν(g0 + ν g0')], Z = 1 + (1 + e)ν g0."""
+    """∂P/∂ρ at fixed T = T[Z + (1 + e)ν(g0 + ν ∂g0/∂ν)] + dP_c/dρ, Z = 1 + (1 + e)ν g0."""
     nu = p[KNU] * rho
-    g = g0(nu)
+    g, gn, _gt = contact_value(nu, T, p)
     z = 1.0 + (1.0 + p[E]) * nu * g
-    return T * (z + (1.0 + p[E]) * nu * (g + nu * g0_slope(nu)))
+    return T * (z + (1.0 + p[E]) * nu * (g + nu * gn)) + contact_pressure(rho, p)[1]
 
 
 @numba.njit(cache=True)
 def eos(rho, T, p):
-    """(P, c²): P = ρT[1 + (1 + e)ν g0(ν)], c² = ∂P/∂ρ|_T + T Z² (the adiabatic sound speed, c_v = 1)."""
+    """(P, c²): P = ρT[1 + (1 + e)ν g0(ν, T)] + P_c(ρ); c² = ∂P/∂ρ|_T + T Z(Z + T ∂Z/∂T), the adiabatic
+    sound speed of e = T + e_c(ρ) (along a path dT = (P − P_c)dρ/ρ², as the energy equation has it)."""
     nu = p[KNU] * rho
-    g = g0(nu)
-    z = 1.0 + (1.0 + p[E]) * nu * g
-    c2 = T * (z + (1.0 + p[E]) * nu * (g + nu * g0_slope(nu)) + z * z)
-    return rho * T * z, c2
+    g, gn, gt = contact_value(nu, T, p)
+    q = (1.0 + p[E]) * nu
+    z = 1.0 + q * g
+    pc, dpc = contact_pressure(rho, p)
+    c2 = T * (z + q * (g + nu * gn)) + T * z * (z + q * gt) + dpc
+    return rho * T * z + pc, c2
 
 
 @numba.njit(cache=True)
 def transport(rho, T, p):
     """(μ, λ, κ): shear and bulk viscosity, conductivity (Enskog disks, mean free path limited)."""
     nu = p[KNU] * rho
-    g = g0(nu)
+    g = g0(nu, T, p)
     s = np.sqrt(T)
     scale = p[SIGMA] * s / p[KNU]  # (ρ/ν) σ √T
     mu = scale * (SQRT_PI / 8.0) * (1.0 / g + 2.0 * nu + (1.0 + 8.0 / math.pi) * nu * nu * g)
@@ -209,13 +289,13 @@ def transport(rho, T, p):
 def cooling(rho, T, p):
     """Collisional dissipation D = (4/√π)(1 − e²) ν g0 ρ T^{3/2}/σ (energy per area and time)."""
     nu = p[KNU] * rho
-    return 4.0 / SQRT_PI * (1.0 - p[E] * p[E]) * nu * g0(nu) * rho * T * np.sqrt(T) / p[SIGMA]
+    return 4.0 / SQRT_PI * (1.0 - p[E] * p[E]) * nu * g0(nu, T, p) * rho * T * np.sqrt(T) / p[SIGMA]
 
 
 @numba.njit(cache=True)
 def wall_loss(rho, T, p):
     """Energy flux into a wall, (1 − e_w²) g0 ρ T^{3/2}/√(2π) (wall-face density and temperature)."""
-    return (1.0 - p[EW] * p[EW]) * g0(p[KNU] * rho) * rho * T * np.sqrt(T) / math.sqrt(2.0 * math.pi)
+    return (1.0 - p[EW] * p[EW]) * g0(p[KNU] * rho, T, p) * rho * T * np.sqrt(T) / math.sqrt(2.0 * math.pi)
 
 
 def haff_time(rho: float, T0: float, values: dict) -> float:
@@ -225,7 +305,9 @@ def haff_time(rho: float, T0: float, values: dict) -> float:
 
 
 def check_initial(rho: np.ndarray, values: dict) -> None:
-    top = float(np.max(rho)) * values["area_fraction_per_density"]
-    if top >= NU_C:
+    top = float(np.max(rho))
+    if top >= rho_max(values):
+        nu = top * values["area_fraction_per_density"]
         raise InputError(f"{SECTION}.T_initial = {values['T_initial']:g} is invalid for this fill: the bed at rest "
-                         f"reaches area fraction {top:.4g} >= {NU_C}; allowed: a larger T_initial")
+                         f"reaches area fraction {nu:.4g}, beyond what the law allows "
+                         f"({rho_max(values) * values['area_fraction_per_density']:.4g}); allowed: a larger T_initial")

@@ -30,12 +30,14 @@ def _setup(values, gamma, n, W=4.0, H=4.0, periodic=False, mean_density=0.3, amp
 
 
 def energy_budget(n: int = 16, periods: int = 2, gamma: float = 2.0, e: float = 0.8, e_w: float = 0.7,
-                  integrator: str = "explicit") -> dict:
+                  integrator: str = "explicit", values: dict | None = None, mean_density: float = 0.3) -> dict:
     """Driven, dissipative box: E(end) − E(start) against work − bulk dissipation − wall losses, per period.
 
     The budget terms are summed with the Runge–Kutta weights of each step (`Scheme.stage`), so the
-    residual is the round-off of the interior fluxes' telescoping sum."""
-    m, grid, sch, U = _setup({"restitution": e, "wall_restitution": e_w}, gamma, n, amplitude=0.05)
+    residual is the round-off of the interior fluxes' telescoping sum. `values` overrides the model's
+    (e.g. a dense bed whose contact pressure is active: `nu_max`, `elastic` report the final state)."""
+    m, grid, sch, U = _setup({"restitution": e, "wall_restitution": e_w, **(values or {})}, gamma, n,
+                             amplitude=0.05, mean_density=mean_density)
     st = make_integrator(integrator, sch, cfl=0.4)
     res = integrate(sch, st, U, cycles=periods, average_cycles=1, phase_bins=8)
     b = {k: np.asarray(v) for k, v in res.stats["energy_budget"].items()}
@@ -45,7 +47,9 @@ def energy_budget(n: int = 16, periods: int = 2, gamma: float = 2.0, e: float = 
     scale = np.maximum.reduce([np.abs(work), np.abs(diss), np.abs(wall), np.abs(stored)])
     return {"stored": stored.tolist(), "work": work.tolist(), "dissipated": diss.tolist(), "wall_loss": wall.tolist(),
             "floor": floor.tolist(), "residual_rel": (np.abs(stored - (work - diss - wall + floor)) / scale).tolist(),
-            "steps": res.stats["steps"], "mass_drift": res.stats["mass_drift_max"]}
+            "steps": res.stats["steps"], "mass_drift": res.stats["mass_drift_max"],
+            "nu_max": float(np.max(res.U[0])) * m.values["area_fraction_per_density"],
+            "elastic": float(np.sum(res.U[0] * m.cold_energy_of(res.U[0])) * grid.dx * grid.dz)}
 
 
 def elastic_relaxation(n: int = 16, periods: int = 10, T0: float = 1.0) -> dict:
@@ -57,7 +61,7 @@ def elastic_relaxation(n: int = 16, periods: int = 10, T0: float = 1.0) -> dict:
     E0, pe0 = sch.total_energy(U), float(np.sum(U[0] * grid.z[:, None]) * grid.dx * grid.dz)
     res = integrate(sch, st, U, cycles=periods, average_cycles=1, phase_bins=4)
     V = res.U
-    T = V[3] / V[0] - 0.5 * (V[1] ** 2 + V[2] ** 2) / V[0] ** 2
+    T = sch.averaged(V)[4] / V[0]
     Tm = float(np.sum(V[0] * T) / np.sum(V[0]))
     m.T_initial = Tm  # the isothermal hydrostatic state at the final temperature, same mass
     z, prof = hydrostatic_profile(m, grid.height, float(U[0].mean()))

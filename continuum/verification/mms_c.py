@@ -52,11 +52,12 @@ class ManufacturedC:
         self.X, self.Z = grid.x[None, :], grid.z[:, None]  # broadcast: the separable factors on 1D vectors
         d = model.decl
         self.eos, self.transport, self.cooling = d.eos.py_func, d.transport.py_func, d.cooling.py_func
+        self.cold = model.cold_energy_of
         self._cache = (None, None)
 
     def state(self, X, Z, t):
         r, u, w, T = self.rho(X, Z, t), self.u(X, Z, t), self.w(X, Z, t), self.T(X, Z, t)
-        return np.stack([r, r * u, r * w, r * (T + 0.5 * (u * u + w * w))])
+        return np.stack([r, r * u, r * w, r * (T + self.cold(r) + 0.5 * (u * u + w * w))])
 
     def exact(self, t):
         return self.state(self.X, self.Z, t)
@@ -71,7 +72,7 @@ class ManufacturedC:
         mu, lam, kap = self.transport(r, T, p)
         div = ux + wz
         txx, tzz, txz = 2 * mu * ux + (lam - mu) * div, 2 * mu * wz + (lam - mu) * div, mu * (uz + wx)
-        E = r * (T + 0.5 * (u * u + w * w))
+        E = r * (T + self.cold(r) + 0.5 * (u * u + w * w))
         Fx = np.stack([r * u, r * u * u + P - txx, r * u * w - txz, (E + P) * u - (txx * u + txz * w) - kap * Tx])
         Fz = np.stack([r * w, r * u * w - txz, r * w * w + P - tzz, (E + P) * w - (txz * u + tzz * w) - kap * Tz])
         return Fx, Fz
