@@ -7,8 +7,9 @@ Two things stand in the way, and `kernel_eos` removes both:
 1. numba keys a dispatcher-typed argument in the on-disk cache index by the dispatcher's uuid,
    which is random per process: every new process would miss the cache, recompile and append
    another entry. `kernel_eos` sets the uuid to "module.qualname:sha1(source)", so the index
-   key is the same in every process, and an edited law gets a new key (numba's own cache
-   checks only the kernel's file, and would serve stale code after a change in the model file).
+   key is the same in every process, and an edited model file gets a new key (numba's own cache
+   checks only the kernel's file, and would serve stale code after a change in the model file;
+   the key hashes the law's whole module, since a law inlines the helpers it calls).
    Tested: tests/continuum/test_continuum_kernels.py.
 2. A law compiled with numba's default error model raises on a division by zero, i.e. a branch
    in every cell that keeps LLVM from vectorising the loops around it. The kernels get their own
@@ -39,9 +40,12 @@ _FOR_KERNELS: dict = {}
 
 
 def law_uuid(py_func) -> str:
-    """A process-independent identity of a pressure law: module, name and source hash."""
+    """A process-independent identity of a pressure law: module, name and the source hash of the law's
+    whole module (a law calls helpers of its file, e.g. model C's g0: an edit there must change the key,
+    or a kernel cached with the old helper inlined would be served)."""
     try:
-        text = inspect.getsource(py_func)
+        module = inspect.getmodule(py_func)
+        text = inspect.getsource(py_func) + (inspect.getsource(module) if module is not None else "")
     except (OSError, TypeError):
         text = repr((py_func.__code__.co_code, py_func.__code__.co_consts))
     digest = hashlib.sha1(text.encode()).hexdigest()[:20]

@@ -195,20 +195,25 @@ def soft_gap(T, p):
 @numba.njit(cache=True)
 def contact_value(nu, T, p):
     """(g0, ∂g0/∂ν, T ∂g0/∂T): Henderson's H(ν) up to ν_f, then Torquato's pole at the slab's ν_J, softened by
-    the collisional overlap h = `soft_gap`: H(ν_f)·D(ν_f)/D(ν), D = h + (d + √(d² + h²))/2, d = ν_J − ν
-    (D = max(d, 0) + h to within h; smooth; for rigid grains, h = 0, Torquato's pole). Branch-free (arrays)."""
+    the collisional overlap h = `soft_gap`: H(ν_f)·D(ν_f)/D(ν), D = h + (d + √(d² + h²))/2, d = ν_J − ν,
+    written as h + max(d, 0) + s, s = h²/2(√(d² + h²) + |d|), so that rigid grains (h = 0) get Torquato's
+    pole bit for bit. Branch-free (numbers and arrays)."""
     lo, hi = np.minimum(nu, NU_F), np.maximum(nu, NU_F)
     below = (nu <= NU_F) * 1.0
     h = soft_gap(T, p)
     a, d = p[NUJ] - NU_F, p[NUJ] - hi
     ra, rd = np.sqrt(a * a + h * h), np.sqrt(d * d + h * h)
-    num, den = h + 0.5 * (a + ra), h + 0.5 * (d + rd)
+    sa, sd = 0.5 * h * h / (ra + a), 0.5 * h * h / np.maximum(rd + np.abs(d), 1e-300)
+    num, den = a + h + sa, np.maximum(d, 0.0) + h + sd
     hen = (1.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo))
     g = hen * num / den
+    pos = (d >= 0.0) * 1.0
+    q = sd / np.maximum(rd, 1e-300)
+    dden = pos * (1.0 - q) + (1.0 - pos) * q  # −∂D/∂ν = (1 + d/√(d² + h²))/2
     slope = (below * (2.0 - 7.0 / 16.0 - 7.0 / 16.0 * lo) / ((1.0 - lo) * (1.0 - lo) * (1.0 - lo))
-             + (1.0 - below) * g * 0.5 * (1.0 + d / rd) / den)
+             + (1.0 - below) * G0_F * num * dden / (den * den))
     dh = 0.4 * h  # T dh/dT
-    t_slope = g * dh * ((1.0 + 0.5 * h / ra) / num - (1.0 + 0.5 * h / rd) / den)
+    t_slope = g * dh * ((1.0 + 0.5 * h / ra) / num - (1.0 + 0.5 * h / np.maximum(rd, 1e-300)) / den)
     return g, slope, t_slope
 
 
@@ -265,7 +270,7 @@ def eos(rho, T, p):
     q = (1.0 + p[E]) * nu
     z = 1.0 + q * g
     pc, dpc = contact_pressure(rho, p)
-    c2 = T * (z + q * (g + nu * gn)) + T * z * (z + q * gt) + dpc
+    c2 = T * (z + q * (g + nu * gn) + z * (z + q * gt)) + dpc
     return rho * T * z + pc, c2
 
 

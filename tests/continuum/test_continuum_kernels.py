@@ -37,8 +37,12 @@ LAW_C = textwrap.dedent("""
     import numba
 
     @numba.njit(cache=True)
+    def slope(rho):
+        return 2.0 * rho
+
+    @numba.njit(cache=True)
     def eos(rho, p):
-        return p[0] * rho * rho, 2.0 * p[0] * rho
+        return p[0] * rho * rho, p[0] * slope(rho)
 """)
 
 
@@ -64,10 +68,11 @@ def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
 
 
 def test_a_changed_law_recompiles(tmp_path):
-    """The kernel's cache entry is keyed by the law's source: editing the law is not served stale code."""
+    """The kernel's cache entry is keyed by the law's module source: editing only a helper the law calls
+    (as model C's laws call g0) is not served the kernel compiled with the old helper inlined."""
     (tmp_path / "law_c.py").write_text(LAW_C)
     _probe(tmp_path)
-    (tmp_path / "law_c.py").write_text(LAW_C.replace("2.0 * p[0] * rho", "4.0 * p[0] * rho"))
+    (tmp_path / "law_c.py").write_text(LAW_C.replace("2.0 * rho", "4.0 * rho"))
     again = _probe(tmp_path)
     assert again["misses"] == 1 and again["hits"] == 1, again
     assert abs(again["c"]["new_law"] - (4 * 2.0 * 0.5) ** 0.5) < 1e-14
