@@ -33,7 +33,7 @@ for k in range(nchunks):
     U, t = res.U, t + 2 * math.pi / nph
     steps = res.stats.get("steps"); total += steps
     rate, kk, ii, code = scheme.scan(U)
-    r = U[0]; T = (U[3] - 0.5 * (U[1] ** 2 + U[2] ** 2) / r) / r
+    r = U[0]; T = scheme.averaged(U)[4] / r  # thermal part (the elastic energy is not temperature)
     print(f"  t/2pi {t/2/math.pi:.3f} steps {steps} (total {total}, cpu {time.process_time()-c0:.1f}s) adv {rate:.3g} "
           f"diff {scheme._diff_rate:.3g} fastest cell nu {knu*r[kk,ii]:.4f} T {T[kk,ii]:.3g}  nu_max {knu*r.max():.4f} "
           f"T_min {T.min():.3g} load {os.getloadavg()[0]:.1f}", flush=True)
