@@ -32,8 +32,16 @@ import json, os, sys, time
 from pathlib import Path
 import numpy as np
 from granconv.artifacts import atomic_h5, config_hash, open_artifact, set_aside, stored_hash, up_to_date, write_json_atomic, atomic_path
-from granconv.case import case_config, load_case
 from granconv.errors import InputError
+import tomllib
+
+def load_case(path):
+    """The case file as written by the sweep (complete): read as TOML, not validated, so that a stage
+    costs an interpreter with numpy and h5py (granconv.case loads every model, numba included)."""
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+case_config = dict
 
 SLEEP = float(os.environ.get("STANDIN_SLEEP", "0.4"))
 CG_VERSION = 1
