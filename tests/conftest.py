@@ -6,12 +6,29 @@ from tests.helpers.dem import tiny_case
 
 
 
+# the longest single tests (whole sweeps of stage processes, a real solver killed and resumed):
+# started first, so that the two workers do not end on them one after the other
+LONG_FIRST = ("compare/test_sweep_engine.py", "compare/test_sweep_real.py")
+
+
+def _module_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    defs = info.name2fixturedefs.values() if info is not None else ()
+    return any(d[-1].scope == "module" for d in defs if d)
+
+
 def pytest_collection_modifyitems(items):
-    """Every test that reads the one tiny DEM run goes to one xdist worker (`make test` runs
-    --dist loadgroup), so that the run is made once per suite, not once per worker."""
+    """xdist groups (`make test` runs --dist loadgroup; a group runs on one worker): every test that
+    reads the one tiny DEM run, so that the run is made once per suite, not once per worker; the
+    tests of a module that share a module-scoped fixture, so that it is built once, not on both
+    workers. The longest single tests are moved to the front (xdist hands out groups first, largest
+    first, then single tests in collection order)."""
     for item in items:
         if "tiny_dem_run" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("tiny_dem"))
+        elif _module_fixture(item) and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    items.sort(key=lambda it: not any(it.nodeid.startswith(f"tests/{m}") for m in LONG_FIRST))
 
 
 @pytest.fixture

@@ -78,6 +78,9 @@ def test_a_changed_law_recompiles(tmp_path):
     assert abs(again["c"]["new_law"] - (4 * 2.0 * 0.5) ** 0.5) < 1e-14
 
 
+# one xdist worker for all eight: they share one compilation of each kernel (fused serial and
+# prange rows, operators, column), 90-110 s on cold caches, paid once instead of on both workers
+@pytest.mark.xdist_group("fused_kernels")
 @pytest.mark.parametrize("periodic,nx,nz", [(False, 7, 5), (False, 16, 13), (True, 9, 6), (True, 1, 9)])
 @pytest.mark.parametrize("chi", [0.0, 0.7])
 def test_fused_stage_equals_the_numpy_reference(periodic, nx, nz, chi):
