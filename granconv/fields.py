@@ -179,6 +179,9 @@ def var_attrs(name: str, scale: SIScale | None, given: dict | None = None) -> di
 
 
 NOT_A_VARIABLE = b"This is a netCDF dimension but not a netCDF variable."
+# HDF5 filters of the data variables: none. gzip (level 4 or 1 alike) took 0.6 s of a 1.1 s CPU `granconv cg`
+# run of 6 cycles x 16 phases (2018 grains) for 11 % of the file (14.7 against 16.6 MB); lzf is not netCDF-C's.
+FIELD_FILTERS: dict = {}
 
 
 class _DimIds:
@@ -232,7 +235,7 @@ def _put(f: h5py.File, group: str, variables: dict, lead: dict | None = None, en
     The file is the one xarray's h5netcdf store wrote (tests/granconv/test_fields_cf.py compares them):
     dimension ids in order of first use across the file, a dimension without a coordinate variable a
     phony scale, coordinate and bounds variables without a fill value, other float variables with
-    _FillValue NaN and gzip-4 (unless `encoding` says otherwise)."""
+    _FillValue NaN; data variables with FIELD_FILTERS (unless `encoding` says otherwise)."""
     scale = si_scale(f)
     dims = tuple(dict.fromkeys((*dims, *(d for v in variables.values() for d in v[0]))))
     coords = _coords(f, group, dims, lead or {}, scale)
@@ -241,7 +244,7 @@ def _put(f: h5py.File, group: str, variables: dict, lead: dict | None = None, en
              for k, v in {**variables, **bounds, **coords}.items()]
     g = f[group] if group in f else f.create_group(group)
     scales = _dimensions(f, g, items, coords)
-    enc = {"compression": "gzip", "compression_opts": 4, **_h5_encoding(encoding or {})}
+    enc = {**FIELD_FILTERS, **_h5_encoding(encoding or {})}
     for name, vdims, data, attrs, plain in items:
         fill = data.dtype.type(np.nan) if plain and np.issubdtype(data.dtype, np.floating) else None
         fill = attrs.pop("_FillValue", fill)

@@ -42,11 +42,14 @@ def _put_xarray(f, group, variables, lead=None, encoding=None, dims=()):
     coords = fields._coords(f, group, dims, lead or {}, scale)
     bounds = {k: coords.pop(k) for k in [k for k in coords if k.endswith("_bounds")]}
     ds = xr.Dataset({**variables, **bounds}, coords=coords)
+    filt = fields.FIELD_FILTERS  # in xarray's words (the former writer had zlib, complevel 4)
+    xr_filters = ({"zlib": True, "complevel": filt["compression_opts"]} if filt.get("compression") == "gzip"
+                  else {"zlib": False})
     for name in ds.variables:
         if name in coords or name in bounds:
             ds[name].encoding = {"_FillValue": None}
         else:
-            ds[name].encoding = {"zlib": True, "complevel": 4, **(encoding or {})}
+            ds[name].encoding = {**xr_filters, **(encoding or {})}
     nc = _View.of(f, group)
     g = nc[group] if group in nc.groups else nc.create_group(group)
     ds.dump_to_store(H5NetCDFStore(g, mode="r+"))
@@ -86,7 +89,9 @@ def _storage(path):
     return out
 
 
-def test_h5py_writer_makes_the_file_xarray_made(tmp_path, monkeypatch):
+@pytest.mark.parametrize("filters", [{}, {"compression": "gzip", "compression_opts": 4}])
+def test_h5py_writer_makes_the_file_xarray_made(tmp_path, monkeypatch, filters):
+    monkeypatch.setattr(fields, "FIELD_FILTERS", filters)
     _write(tmp_path / "new.h5")
     monkeypatch.setattr(fields, "_put", _put_xarray)
     _write(tmp_path / "old.h5")
