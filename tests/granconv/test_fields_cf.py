@@ -102,3 +102,17 @@ def test_h5py_writer_makes_the_file_xarray_made(tmp_path, monkeypatch, filters):
     ds = xr.open_dataset(tmp_path / "new.h5", group="phase")  # and its clients read it back
     assert list(ds["jx"].dims) == ["phase", "z", "x"] and ds["phase"].attrs["bounds"] == "phase_bounds"
     assert np.isnan(ds["jx"].encoding["_FillValue"])
+
+
+def test_writing_fields_imports_no_xarray(tmp_path):
+    """The write path stays free of xarray, h5netcdf, pandas and dask (~2 s of every stage's start-up)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, h5py, numpy as np\nfrom granconv.fields import Grid, write_grid, write_var\n"
+            f"with h5py.File({str(tmp_path / 'f.h5')!r}, 'w') as f:\n"
+            "    write_grid(f, Grid(1.0, 1.0, 4, 4))\n"
+            "    write_var(f, 'phase', 'rho', np.ones((2, 4, 4)), stderr=np.ones((2, 4, 4)), phase=np.arange(2.0))\n"
+            "print(sorted(m for m in ('xarray', 'h5netcdf', 'pandas', 'dask') if m in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert p.stdout.strip() == "[]"
