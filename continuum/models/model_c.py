@@ -13,9 +13,11 @@ case's solid (volume) fraction; the disks' area fraction is ν = kν·ρ (kν fr
 `resolve`). Closures (σ = grain diameter, ρ/ν the disks' material density, g0 = χ):
 
 - the contact value g0 of disks with jamming (Torquato, PRE 51, 3170 (1995), his 2D form):
-  Henderson's (1975) g0 = (1 − 7ν/16)/(1 − ν)² up to the freezing point ν_f = 0.69, then
-  g0(ν_f)(ν_c − ν_f)/(ν_c − ν), diverging at random close packing of disks ν_c = 0.82;
-- pressure (Jenkins & Richman, Phys. Fluids 28, 3485 (1985), 2D):  P = ρT[1 + (1 + e)ν g0];
+  Henderson's (1975) H(ν) = (1 − 7ν/16)/(1 − ν)² up to the freezing point ν_f = 0.69, then
+  H(ν_f)(ν_J − ν_f)/(ν_J − ν), his pole moved from the disks' random close packing ν_c = 0.82 to
+  the slab's jamming fraction ν_J (below) and softened by the collisional overlap of soft grains
+  (`contact_value`; rigid grains keep the pole);
+- pressure (Jenkins & Richman, Phys. Fluids 28, 3485 (1985), 2D):  P = ρT[1 + (1 + e)ν g0] + P_c(ρ);
 - shear viscosity  μ = (ρ/ν)σ√T·(√π/8)[1/g0 + 2ν + (1 + 8/π)ν² g0],
   bulk viscosity   λ = (ρ/ν)σ√T·(1 + e)ν² g0/√π,
   conductivity     κ = (ρ/ν)σ√T·(√π/2)[1/g0 + 3ν + (9/4 + 4/π)ν² g0]
@@ -27,6 +29,23 @@ case's solid (volume) fraction; the disks' area fraction is ν = kν·ρ (kν fr
 - walls (floor, side walls, lid; all with the grains' wall restitution e_w): no penetration,
   no slip (as models A, B), and an energy flux into the wall q_w = (1 − e_w²) g0 ρ T^{3/2}/√(2π)
   (smooth flat wall, Maxwellian normal velocities; Jenkins, J. Appl. Mech. 59, 120 (1992)).
+
+Enduring contacts (jammed grains): the elastic pressure of the case's own Hertz contacts (LIGGGHTS'
+`gran model hertz`, E* = E/2(1 − ν_p²), R* = d/4), barotropic, P_c = (Z_J/π) K ρ x^{3/2},
+x = max(ν − ν_J, 0)/(2ν_J), K = E*/(ρ_s (g/ω)²): the Love–Weber stress of Z_J = 4 contacts per grain
+(isostatic frictionless disks) each overlapping by the affine δ/d = x, in the monolayer (ν d/G = 3ρ/2;
+p ∝ (ν − ν_J)^{α−1}, α = 5/2, as O'Hern et al., PRE 68, 011306 (2003) find for jammed Hertz spheres).
+Its elastic energy per unit mass e_c(ρ) = ∫P_c/ρ² dρ is part of E = ρ(T + e_c + |v|²/2)
+(`cold_energy`), so compression work against P_c is stored in the contacts, not turned into T.
+ν_J: disks jam at ν_c = 0.82; spheres in a gap G < 2d pushed to opposite walls by each compressed
+contact touch at the projected distance √(d² − (G − d)²), so ν_J = ν_c/(1 − ((G − d)/d)²) (0.854 at
+G = 1.2d). Rigid hard disks would make g0 diverge at ν_J and with it the sound speed of a cold bed
+(c² ∼ P²/T at fixed load, the stall of the model without contacts); soft grains overlap in a
+collision at relative normal speed² 2T by δ_T/d = ((5π/16)T/K)^{2/5} (Hertz), i.e. a packing
+compression Δν_T = 2ν_J δ_T/d, and the pole's distance ν_J − ν is replaced by the smooth
+h + (d + √(d² + h²))/2 with h = Δν_T, d = ν_J − ν (≥ h; → ν_J − ν + h for ν ≪ ν_J): g0 stays finite at
+and beyond ν_J, and P_kin = ρT(1 + (1 + e)ν g0) ∝ T^{3/5} vanishes as a jammed bed cools. No constant
+is added: E, ν_p, ρ_s, d, G from the case (0 for `contact_modulus`: rigid disks, the former model).
 
 Energy input from the vibrating plate — the choice: the box frame, as for A and B. The plate is
 the floor at rest, the vibration is the uniform pseudo-force ρ a(t); a grain hitting the plate

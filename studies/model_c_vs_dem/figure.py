@@ -28,7 +28,7 @@ from continuum.models import declaration, get_model  # noqa: E402
 NU_BINS = np.arange(0.10, 0.901, 0.05)
 
 
-def contact_value(fs, knu: float, e: float) -> dict:
+def contact_value(fs, knu: float, e: float, nu_j: float) -> dict:
     """g0 the DEM measures, p_c/((1 + e)ν ρ T_g) per phase cell, binned in ν: median and 16–84 %."""
     ph = fs.groups["phase"]
     r, T, pc, pk = (np.asarray(ph[k], float) for k in ("rho", "T_g", "p_c", "p_kin"))
@@ -49,6 +49,7 @@ def contact_value(fs, knu: float, e: float) -> dict:
         out["ratio_hi"].append(float(np.percentile(ratio[s], 84)))
     out["cells"] = int(ok.sum())
     out["cells_beyond_nu_c"] = int(np.sum(nu >= declaration("C").NU_C))
+    out["cells_beyond_nu_J"] = int(np.sum(nu >= nu_j))
     return out
 
 
@@ -70,11 +71,17 @@ def profile(fs, name: str, floor: float):
     return fs.grid.z, mean, err
 
 
-def _g0_panel(ax, g, e):
-    decl = declaration("C")
-    nus = np.linspace(0.01, decl.NU_C - 2e-3, 400)
-    ax.semilogy(nus, [decl.g0.py_func(x) for x in nus], "-", color="tab:green", lw=1.6,
-                label="model C: Henderson → Torquato (jams at ν_c = 0.82)")
+def _g0_panel(ax, g, model):
+    decl, p, nuj = model.decl, model.eos_params, model.values["jamming_fraction"]
+    rigid = p.copy()
+    rigid[decl.IKC] = 0.0
+    nus = np.linspace(0.01, nuj - 2e-3, 400)
+    ax.semilogy(nus, decl.g0.py_func(nus, 1.0, rigid), "-", color="tab:green", lw=1.6,
+                label=f"Henderson → Torquato, rigid disks (pole at the slab's ν_J = {nuj:.3f})")
+    nn = np.linspace(0.01, 0.92, 400)
+    for T, ls in ((0.01, "--"), (1.0, "-.")):
+        ax.semilogy(nn, decl.g0.py_func(nn, T, p), ls, color="tab:olive", lw=1.2,
+                    label=f"model C, soft grains (collisional overlap) at T = {T:g}")
     hend = lambda x: (1 - 7 * x / 16) / (1 - x) ** 2  # noqa: E731
     nh = np.linspace(0.01, 0.9, 300)
     ax.semilogy(nh, hend(nh), ":", color="grey", lw=1.2, label="Henderson alone (diverges at ν = 1)")
@@ -82,15 +89,15 @@ def _g0_panel(ax, g, e):
     hi = np.array(g["hi"]) - np.array(g["median"])
     ax.errorbar(g["nu"], g["median"], yerr=[lo, hi], fmt="o", color="k", ms=4, capsize=2,
                 label="DEM: p_c / ((1+e) ν ρ T_g), median, 16–84 %")
-    for x, lab in ((decl.NU_F, "ν_f"), (decl.NU_C, "ν_c")):
+    for x, lab, y in ((decl.NU_F, "ν_f", 2e3), (decl.NU_C, "ν_c", 2e3), (nuj, "ν_J", 4.5e3)):
         ax.axvline(x, color="tab:green", ls="--", lw=0.8)
-        ax.text(x, 2e3, " " + lab, color="tab:green", fontsize=8)
+        ax.text(x, y, " " + lab, color="tab:green", fontsize=8)
     ax.set_xlabel("disk area fraction ν = kν ρ")
     ax.set_ylabel("contact value g0")
     ax.set_ylim(0.5, 1e4)
     ax.set_xlim(0, 0.92)
     ax.set_title("(a) contact value measured in the DEM vs the closure", fontsize=9.5)
-    ax.legend(frameon=False, fontsize=7.5, loc="upper left")
+    ax.legend(frameon=False, fontsize=7, loc="upper left")
 
 
 def jammed_over_cycle(fs, knu: float) -> dict:
@@ -151,7 +158,7 @@ def make_figure(case_dir: Path, out: Path) -> dict:
     knu, e = m.values["area_fraction_per_density"], m.values["restitution"]
     dem = read_fields(case_dir / "fields.h5", "fields")
     floor = float(case["cg"]["density_floor"])
-    g = contact_value(dem, knu, e)
+    g = contact_value(dem, knu, e, m.values["jamming_fraction"])
     sources = {"DEM (3 seeds)": (dem, {"color": "k", "ls": "-"})}
     sol_path = case_dir / "solution_C.h5"
     if sol_path.exists():
@@ -159,13 +166,15 @@ def make_figure(case_dir: Path, out: Path) -> dict:
     plt.rcParams.update({"font.size": 9, "axes.spines.top": False, "axes.spines.right": False})
     fig, axes = plt.subplots(1, 4, figsize=(16.5, 4.4), constrained_layout=True,
                              gridspec_kw={"width_ratios": [1.5, 1, 1, 1]})
-    _g0_panel(axes[0], g, e)
+    _g0_panel(axes[0], g, m)
     jam = jammed_over_cycle(dem, knu)
     _jammed_panel(axes[1], jam)
     _profile_panel(axes[2], sources, "rho", floor, "solid fraction ρ", "c")
     _profile_panel(axes[3], sources, "T_g", floor, "granular temperature T_g  [(g/ω)²]", "d")
     axes[2].axvline(declaration("C").NU_C / knu, color="tab:green", ls=":", lw=0.8)
     axes[2].text(declaration("C").NU_C / knu, 0.02 * fs_height(dem), " ν_c", color="tab:green", fontsize=8)
+    axes[2].axvline(m.values["jamming_fraction"] / knu, color="tab:olive", ls="--", lw=0.8)
+    axes[2].text(m.values["jamming_fraction"] / knu, 0.1 * fs_height(dem), " ν_J", color="tab:olive", fontsize=8)
     fig.suptitle(f"{case['name']}: DEM (seeds combined) against model C's closures at the grains' own parameters "
                  f"(e = {e:g}, e_w = "
                  f"{m.values['wall_restitution']:g}, σ = {m.values['diameter']:.3g} g/ω², kν = {knu:.3g}), no fit",
