@@ -97,10 +97,12 @@ def _load_row(eos, Us, kk, R, V, W, C, p, nx, nz, periodic, rmax):
 def _z_slopes(R, V, W, kk, SR, SU, SW, s, nx):
     """Limited z-slopes of (ρ, vx, vz) of grid row kk into slope slot s (needs ring rows kk−1..kk+1)."""
     jm, j0, jp = (kk + 3) & 3, (kk + 4) & 3, (kk + 5) & 3
+    rm, r0, rp, vm, v0, vp, wm, w0, wp = R[jm], R[j0], R[jp], V[jm], V[j0], V[jp], W[jm], W[j0], W[jp]
+    sr, su, sw = SR[s], SU[s], SW[s]
     for i in range(1, nx + 1):
-        SR[s, i] = mc(R[j0, i] - R[jm, i], R[jp, i] - R[j0, i])
-        SU[s, i] = mc(V[j0, i] - V[jm, i], V[jp, i] - V[j0, i])
-        SW[s, i] = mc(W[j0, i] - W[jm, i], W[jp, i] - W[j0, i])
+        sr[i] = mc(r0[i] - rm[i], rp[i] - r0[i])
+        su[i] = mc(v0[i] - vm[i], vp[i] - v0[i])
+        sw[i] = mc(w0[i] - wm[i], wp[i] - w0[i])
 
 
 @numba.njit(inline="always", fastmath=_FM)
@@ -134,14 +136,16 @@ def _z_faces(eos, R, V, W, C, SR, SU, SW, kk, s, FZ, p, nx, nz):
         return
     jp = (kk + 5) & 3
     t = 1 - s
+    r0, v0, w0, c0, rp, vp, wp, cp = R[j0], V[j0], W[j0], C[j0], R[jp], V[jp], W[jp], C[jp]
+    sr0, su0, sw0, srp, sup, swp = SR[s], SU[s], SW[s], SR[t], SU[t], SW[t]
     for i in range(1, nx + 1):
-        a = max(abs(W[j0, i]) + C[j0, i], abs(W[jp, i]) + C[jp, i])
-        rL = R[j0, i] + 0.5 * SR[s, i]
-        rR = R[jp, i] - 0.5 * SR[t, i]
+        a = max(abs(w0[i]) + c0[i], abs(wp[i]) + cp[i])
+        rL = r0[i] + 0.5 * sr0[i]
+        rR = rp[i] - 0.5 * srp[i]
         PL, _c = eos(rL, p)
         PR, _c = eos(rR, p)
-        f0, f1, f2 = _rusanov(rL, W[j0, i] + 0.5 * SW[s, i], V[j0, i] + 0.5 * SU[s, i], PL,
-                              rR, W[jp, i] - 0.5 * SW[t, i], V[jp, i] - 0.5 * SU[t, i], PR, a)
+        f0, f1, f2 = _rusanov(rL, w0[i] + 0.5 * sw0[i], v0[i] + 0.5 * su0[i], PL,
+                              rR, wp[i] - 0.5 * swp[i], vp[i] - 0.5 * sup[i], PR, a)
         FZ[3 * i + 0] = f0
         FZ[3 * i + 1] = f1  # normal (z) momentum
         FZ[3 * i + 2] = f2  # tangential (x) momentum
@@ -160,20 +164,26 @@ def _floor_faces(eos, R, SR, FZ, p, nx):
 
 @numba.njit(inline="always", fastmath=_FM)
 def _x_faces(eos, R, V, W, C, kk, XR, XU, XW, FX, p, nx, periodic):
-    """x-slopes of grid row kk and the fluxes through its nx+1 x-faces (face f left of cell f)."""
+    """x-slopes of grid row kk and the fluxes through its nx+1 x-faces (face f left of cell f).
+
+    The face loop runs over the left cell g (face g + 1): indexing with `f - 1` from a loop starting
+    at 2 kept LLVM from proving the index non-negative, so every load carried numba's wraparound
+    select and the loop stayed scalar (7× slower, measured)."""
     j = (kk + 4) & 3
+    r_, v_, w_, c_ = R[j], V[j], W[j], C[j]
     for i in range(1, nx + 1):
-        XR[i] = mc(R[j, i] - R[j, i - 1], R[j, i + 1] - R[j, i])
-        XU[i] = mc(V[j, i] - V[j, i - 1], V[j, i + 1] - V[j, i])
-        XW[i] = mc(W[j, i] - W[j, i - 1], W[j, i + 1] - W[j, i])
-    for f in range(2, nx + 1):  # interior faces, between padded cells f-1 and f
-        a = max(abs(V[j, f - 1]) + C[j, f - 1], abs(V[j, f]) + C[j, f])
-        rL = R[j, f - 1] + 0.5 * XR[f - 1]
-        rR = R[j, f] - 0.5 * XR[f]
+        XR[i] = mc(r_[i] - r_[i - 1], r_[i + 1] - r_[i])
+        XU[i] = mc(v_[i] - v_[i - 1], v_[i + 1] - v_[i])
+        XW[i] = mc(w_[i] - w_[i - 1], w_[i + 1] - w_[i])
+    for g in range(1, nx):  # interior faces f = g + 1, between padded cells g and g + 1
+        f = g + 1
+        a = max(abs(v_[g]) + c_[g], abs(v_[f]) + c_[f])
+        rL = r_[g] + 0.5 * XR[g]
+        rR = r_[f] - 0.5 * XR[f]
         PL, _c = eos(rL, p)
         PR, _c = eos(rR, p)
-        f0, f1, f2 = _rusanov(rL, V[j, f - 1] + 0.5 * XU[f - 1], W[j, f - 1] + 0.5 * XW[f - 1], PL,
-                              rR, V[j, f] - 0.5 * XU[f], W[j, f] - 0.5 * XW[f], PR, a)
+        f0, f1, f2 = _rusanov(rL, v_[g] + 0.5 * XU[g], w_[g] + 0.5 * XW[g], PL,
+                              rR, v_[f] - 0.5 * XU[f], w_[f] - 0.5 * XW[f], PR, a)
         FX[3 * f + 0] = f0
         FX[3 * f + 1] = f1
         FX[3 * f + 2] = f2
@@ -199,35 +209,38 @@ def _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, 
                 nu, chi, ix2, iz2, ixz, nx):
     """out[:, kk] = (a·U0 + b·(Us + dt·L)) / d for grid row kk (fluxes in FX, FZL below, FZH above)."""
     jm, j0, jp = (kk + 3) & 3, (kk + 4) & 3, (kk + 5) & 3
-    for i in range(1, nx + 1):
-        r = R[j0, i]
+    r_, vm, v0, vp, wm, w0, wp = R[j0], V[jm], V[j0], V[jp], W[jm], W[j0], W[jp]
+    a0r, a0x, a0z, usr, usx, usz = U0[0, kk], U0[1, kk], U0[2, kk], Us[0, kk], Us[1, kk], Us[2, kk]
+    o_r, o_x, o_z = out[0, kk], out[1, kk], out[2, kk]
+    for c in range(nx):  # cell c is padded entry i = c + 1; its x-faces are FX[3i..] and FX[3i + 3..]
+        i = c + 1
+        r = r_[i]
         lr = -(FX[3 * i + 3 + 0] - FX[3 * i + 0]) * idx + -(FZH[3 * i + 0] - FZL[3 * i + 0]) * idz
         lx = r * ax + -(FX[3 * i + 3 + 1] - FX[3 * i + 1]) * idx + -(FZH[3 * i + 2] - FZL[3 * i + 2]) * idz
         lz = r * az + -(FX[3 * i + 3 + 2] - FX[3 * i + 2]) * idx + -(FZH[3 * i + 1] - FZL[3 * i + 1]) * idz
         if nu != 0.0:
-            u0 = V[j0, i]
-            w0 = W[j0, i]
-            uxx = (V[j0, i - 1] - 2.0 * u0 + V[j0, i + 1]) * ix2
-            uzz = (V[jm, i] - 2.0 * u0 + V[jp, i]) * iz2
-            wxx = (W[j0, i - 1] - 2.0 * w0 + W[j0, i + 1]) * ix2
-            wzz = (W[jm, i] - 2.0 * w0 + W[jp, i]) * iz2
+            u0 = v0[i]
+            ww = w0[i]
+            uxx = (v0[c] - 2.0 * u0 + v0[i + 1]) * ix2
+            uzz = (vm[i] - 2.0 * u0 + vp[i]) * iz2
+            wxx = (w0[c] - 2.0 * ww + w0[i + 1]) * ix2
+            wzz = (wm[i] - 2.0 * ww + wp[i]) * iz2
             vx = uxx + uzz
             vz = wxx + wzz
             if chi != 0.0:
-                wxz = (W[jp, i + 1] - W[jp, i - 1] - W[jm, i + 1] + W[jm, i - 1]) * ixz
-                uxz = (V[jp, i + 1] - V[jp, i - 1] - V[jm, i + 1] + V[jm, i - 1]) * ixz
+                wxz = (wp[i + 1] - wp[c] - wm[i + 1] + wm[c]) * ixz
+                uxz = (vp[i + 1] - vp[c] - vm[i + 1] + vm[c]) * ixz
                 vx = vx + chi * (uxx + wxz)
                 vz = vz + chi * (wzz + uxz)
             lx = lx + r * nu * vx
             lz = lz + r * nu * vz
-        c = i - 1
         if has_src:
             lr = lr + src[0, kk, c]
             lx = lx + src[1, kk, c]
             lz = lz + src[2, kk, c]
-        out[0, kk, c] = (a0 * U0[0, kk, c] + b * (Us[0, kk, c] + dt * lr)) / d
-        out[1, kk, c] = (a0 * U0[1, kk, c] + b * (Us[1, kk, c] + dt * lx)) / d
-        out[2, kk, c] = (a0 * U0[2, kk, c] + b * (Us[2, kk, c] + dt * lz)) / d
+        o_r[c] = (a0 * a0r[c] + b * (usr[c] + dt * lr)) / d
+        o_x[c] = (a0 * a0x[c] + b * (usx[c] + dt * lx)) / d
+        o_z[c] = (a0 * a0z[c] + b * (usz[c] + dt * lz)) / d
 
 
 @numba.njit(**_OPTS)
