@@ -323,6 +323,7 @@ class BaseState:
     newton_iters: int = 0
     periods_integrated: int = 0
     history: list = field(default_factory=list)
+    coef: np.ndarray | None = field(default=None, repr=False)   # tangent.coefficients, made on first use
 
     @property
     def dt(self) -> float:

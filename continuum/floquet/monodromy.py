@@ -1,11 +1,12 @@
 """Floquet stability of model A's bouncing state to perturbations ~ exp(iqx).
 
-The monodromy operator M(q) (one period of the tangent-linear system of `stability_kernels`,
-linearised about the periodic base state of `bouncing`) is applied as a matrix-free
-LinearOperator; its dominant multipliers come from ARPACK (scipy.sparse.linalg.eigs), warm-started
-from the previous q's eigenvector. sigma_eff(q) = ln|mu_max(q)|/(2 pi) (growth per unit time;
-the period is 2 pi). max_q sigma_eff is found by a coarse scan plus bounded Brent refinement,
-and Gamma_c by brentq on Gamma -> max_q sigma_eff(Gamma).
+The monodromy operator M(q) (one period of the tangent-linear system of `tangent`, linearised about
+the periodic base state of `base_state`) is applied matrix-free. The scans (`sample_q`, `sample_many`,
+`adaptive_scan`, `track_maxima`) take its dominant multipliers by Krylov-Schur (`krylov`), converged
+after every Arnoldi step and warm-started from a nearby q's eigenvector, several q in lockstep so one
+period integration advances a vector of each; `floquet` (ARPACK, scipy.sparse.linalg.eigs) serves the
+fixed-grid route and the checks. sigma_eff(q) = ln|mu_max(q)|/(2 pi) (growth per unit time; the
+period is 2 pi). Gamma_c by brentq on Gamma -> max_q sigma_eff.
 
 Independent check: `direct_growth` integrates the linear problem over many periods from a random
 start and measures the growth of the norm; `monodromy_dense` builds the full matrix (small grids).
@@ -23,8 +24,11 @@ from scipy.sparse.linalg import LinearOperator, eigs, ArpackNoConvergence
 
 from granconv.errors import InputError, SolverBlowUp
 from continuum.floquet.base_state import Column, BaseState, base_state, TWO_PI
-from continuum.floquet.tangent import period_map, nvec
+from continuum.floquet.krylov import dominant, dominant_many
+from continuum.floquet.tangent import period_map, period_map_columns, nvec
 
+REFERENCE = False  # True: every q sample takes the route before Krylov-Schur and the row kernel (ARPACK
+                   # on the column kernel, one q at a time): kept for the side-by-side checks and the bench
 REAL_TOL = 1e-7  # |Im mu| <= REAL_TOL |mu|: the dominant multiplier is real (ARPACK returns exact zeros there)
 
 
@@ -263,10 +267,54 @@ class QSample:
     matvecs: int
 
 
+def _reference_sample(base: BaseState, q: float, v0, tol: float) -> QSample:
+    """The route before Krylov-Schur and the row kernel: ARPACK (k = 2, ncv = 6) on the column kernel."""
+    N = nvec(base.grid.nz)
+    count = [0]
+
+    def mv(v):
+        count[0] += 1
+        return period_map_columns(base, q, v)
+    try:
+        mu, vec = eigs(LinearOperator((N, N), matvec=mv, dtype=float), k=2, which="LM", tol=tol, v0=v0, ncv=6,
+                       maxiter=400)
+    except ArpackNoConvergence as e:
+        if len(e.eigenvalues) == 0:
+            raise SolverBlowUp(f"stability: Arnoldi found no multiplier for q = {q:g}") from None
+        mu, vec = e.eigenvalues, e.eigenvectors
+    i = int(np.argmax(np.abs(mu)))
+    return _sample(q, mu[i], vec[:, i], count[0])
+
+
 def sample_q(base: BaseState, q: float, v0=None, tol: float = 1e-7) -> QSample:
-    r = floquet(base, float(q), k=2, v0=v0, tol=tol, ncv=6)
-    mu = complex(r.multipliers[0])
-    return QSample(float(q), r.sigma, mu, branch_of(mu), abs(cmath.phase(mu)), r.vector, r.matvecs)
+    """sigma_eff at q: the two largest multipliers by Krylov-Schur (`krylov.dominant`), warm-started from v0."""
+    if REFERENCE:
+        return _reference_sample(base, q, v0, tol)
+    d = dominant(lambda v: period_map(base, q, v), nvec(base.grid.nz), k=2, v0=v0, tol=tol)
+    if not d.converged:
+        raise SolverBlowUp(f"stability: Krylov-Schur did not converge for q = {q:g} ({d.matvecs} matvecs)")
+    return _sample(q, d.values[0], d.vectors[:, 0], d.matvecs)
+
+
+def sample_many(base: BaseState, qs, starts, tol: float = 1e-7) -> list:
+    """`sample_q` at every q of qs, the eigen solves in lockstep so each period integration advances one
+    vector of every unfinished solve (a block pass costs ~0.6x per vector what single ones do). starts: v0 per q."""
+    qs = np.asarray(qs, dtype=float)
+    if qs.size == 0:
+        return []
+    if REFERENCE:
+        return [_reference_sample(base, q, v0, tol) for q, v0 in zip(qs, starts)]
+    ds = dominant_many(lambda V, idx: period_map(base, qs[idx], V), nvec(base.grid.nz), list(starts), k=2, tol=tol)
+    for q, d in zip(qs, ds):
+        if not d.converged:
+            raise SolverBlowUp(f"stability: Krylov-Schur did not converge for q = {q:g} ({d.matvecs} matvecs)")
+    return [_sample(q, d.values[0], d.vectors[:, 0], d.matvecs) for q, d in zip(qs, ds)]
+
+
+def _sample(q: float, mu, vec, matvecs: int) -> QSample:
+    mu = complex(mu)
+    v = np.real(vec) + np.imag(vec)  # spans the dominant (possibly complex-pair) subspace
+    return QSample(float(q), sigma_of(mu), mu, branch_of(mu), abs(cmath.phase(mu)), v / np.linalg.norm(v), matvecs)
 
 
 @dataclass
@@ -367,12 +415,13 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
 
     def add(qs):
         nonlocal nmv
+        new = []
         for q in sorted(qs):
-            if len(S) >= max_evals or any(abs(s.q - q) < 1e-12 for s in S):
-                continue
-            smp = sample_q(base, q, v0=_nearest_vector(S, q) if S else v0, tol=tol)
-            nmv += smp.matvecs
-            S.append(smp)
+            if len(S) + len(new) < max_evals and not any(abs(x - q) < 1e-12 for x in [s.q for s in S] + new):
+                new.append(q)
+        got = sample_many(base, new, [_nearest_vector(S, q) if S else v0 for q in new], tol=tol)
+        nmv += sum(x.matvecs for x in got)
+        S.extend(got)
         S.sort(key=lambda s: s.q)
 
     add(q0)

@@ -133,13 +133,37 @@ def pack(R, W, U) -> np.ndarray:
     return np.concatenate([R, W[1:n], U], axis=0)
 
 
-def period_map(base, q: float, V: np.ndarray) -> np.ndarray:
-    """Monodromy operator applied to V (3n-1,) or (3n-1, m): perturbations after one period."""
+def coefficients(base) -> np.ndarray:
+    """The base state's `stage_coefficients`, computed on first use and kept on it (about one matvec's work)."""
+    if base.coef is None:
+        m, g = base.model, base.grid
+        base.coef = stage_coefficients(base.stages, g.nz, g.dz, m.eos, m.eos_params)
+    return base.coef
+
+
+def period_map(base, q, V: np.ndarray) -> np.ndarray:
+    """Monodromy operator applied to V (3n-1,) or (3n-1, m): perturbations after one period.
+
+    q: one wavenumber, or one per column of V (several modes advanced in one pass)."""
     m, g = base.model, base.grid
-    shape = V.shape
+    n = g.nz
+    V = np.asarray(V, dtype=float)
+    B = V.reshape(V.shape[0], -1)
+    qs = np.broadcast_to(np.asarray(q, dtype=float), (B.shape[1],)).copy()
+    R = np.ascontiguousarray(B[:n].T)
+    W = np.zeros((B.shape[1], n + 1))
+    W[:, 1:n] = B[n:2 * n - 1].T
+    U = np.ascontiguousarray(B[2 * n - 1:].T)
+    lin_period_rows(base.stages, coefficients(base), n, qs, g.dz, m.nu, m.chi, base.dt, R, W, U)
+    return np.concatenate([R, W[:, 1:n], U], axis=1).T.reshape(V.shape)
+
+
+def period_map_columns(base, q: float, V: np.ndarray) -> np.ndarray:
+    """The same map through the first kernel (`lin_period`: columns, one q, pressure law in the loop)."""
+    m, g = base.model, base.grid
     R, W, U = unpack(np.asarray(V, dtype=float), g.nz)
     lin_period(base.stages, g.nz, float(q), g.dz, m.eos, m.eos_params, m.nu, m.chi, base.dt, R, W, U)
-    return pack(R, W, U).reshape(shape)
+    return pack(R, W, U).reshape(np.shape(V))
 
 
 def tangent_period_q0(m, grid, nsteps, stages, v: np.ndarray) -> np.ndarray:
@@ -185,3 +209,111 @@ def lin_period_numpy(stages, n, q, dz, eos, p, nu, chi, dt, R, W, U):
         k4 = lin_rhs_numpy(stages[s, 3], n, q, dz, eos, p, nu, chi, *(a + dt * k for a, k in zip((R, W, U), k3)))
         for a, c1, c2, c3, c4 in zip((R, W, U), k1, k2, k3, k4):
             a += dt / 6.0 * (c1 + 2 * c2 + 2 * c3 + c4)
+
+
+# ----------------------------------------------------------------------------------------------
+# The production kernel: base-state coefficients computed once per base state (the pressure law and
+# every division move out of the matvec), vectors stored as rows (m, n) so the loops over z are
+# contiguous and branch-free (they vectorise), and one q per vector (several q in one pass).
+
+@njit(cache=True)
+def stage_coefficients(stages, n, dz, eos, p):
+    """(nsteps, 4, 3, n+1): per RK stage, c²(rho0)/rho0 in cells [0] and the coefficients of R_j [1] and
+    R_{j-1} [2] in the linearised pressure term of face j (see `lin_rhs`)."""
+    ns = stages.shape[0]
+    C = np.zeros((ns, 4, 3, n + 1))
+    for s in range(ns):
+        for st in range(4):
+            y0 = stages[s, st]
+            for i in range(n):
+                C[s, st, 0, i] = eos(y0[i], p)[1] / y0[i]
+            for j in range(1, n):
+                rl = y0[j - 1]
+                rr = y0[j]
+                rb = 0.5 * (rl + rr)
+                Pr, a = eos(rr, p)
+                Pl, c = eos(rl, p)
+                h = 0.5 * (Pr - Pl) / (dz * rb * rb)
+                C[s, st, 1, j] = -a / (dz * rb) + h
+                C[s, st, 2, j] = c / (dz * rb) + h
+    return C
+
+
+@njit(cache=True, inline="always")
+def _flux(y0, n, r, w, j, inv):
+    """Linearised mass flux through interior face j: (w1 rho0_f + w0 r_f)/dz."""
+    return (w[j] * 0.5 * (y0[j - 1] + y0[j]) + y0[n + j] * 0.5 * (r[j - 1] + r[j])) * inv
+
+
+@njit(cache=True, inline="always")
+def _u_rate(y0, cf, n, i, qk, r, w, u, um, up, h, nu2, cu, cw):
+    wc = 0.5 * (y0[n + i] + y0[n + i + 1])
+    return (nu2 - wc * h) * up + (nu2 + wc * h) * um + cu * u[i] + qk * cf[0, i] * r[i] + cw * (w[i] - w[i + 1])
+
+
+@njit(cache=True)
+def _rhs_rows(y0, cf, n, q, dz, nu, chi, R, W, U, dR, dW, dU):
+    """`lin_rhs` for rows: R, U (m, n), W (m, n+1); q[k] is row k's wavenumber. The loops over the
+    interior cells and faces carry no branch (the wall cells are done apart), so they vectorise."""
+    m = R.shape[0]
+    inv = 1.0 / dz
+    h = 0.5 * inv
+    nu2 = nu * inv * inv
+    cl = nu * (1.0 + chi) * inv * inv
+    for k in range(m):
+        qk = q[k]
+        r, w, u = R[k], W[k], U[k]
+        a, b, c = dR[k], dW[k], dU[k]
+        cu = -2.0 * nu2 - nu * (1.0 + chi) * qk * qk    # coefficient of u_i: Laplacian, -q², chi q²
+        cw = nu * chi * qk * inv                         # of w_i - w_{i+1}: chi q d_z w
+        c[0] = _u_rate(y0, cf, n, 0, qk, r, w, u, -u[0], u[1], h, nu2, cu, cw)
+        c[n - 1] = _u_rate(y0, cf, n, n - 1, qk, r, w, u, u[n - 2], -u[n - 1], h, nu2, cu, cw)
+        for i in range(1, n - 1):
+            c[i] = _u_rate(y0, cf, n, i, qk, r, w, u, u[i - 1], u[i + 1], h, nu2, cu, cw)
+        a[0] = -qk * y0[0] * u[0] - _flux(y0, n, r, w, 1, inv)
+        a[n - 1] = -qk * y0[n - 1] * u[n - 1] + _flux(y0, n, r, w, n - 1, inv)
+        for i in range(1, n - 1):
+            a[i] = -qk * y0[i] * u[i] - (_flux(y0, n, r, w, i + 1, inv) - _flux(y0, n, r, w, i, inv))
+        b[0] = 0.0
+        b[n] = 0.0
+        cq = nu * qk * qk
+        cx = nu * chi * qk * inv
+        for j in range(1, n):
+            b[j] = (cf[1, j] * r[j] + cf[2, j] * r[j - 1] - (y0[n + j + 1] * w[j + 1] - y0[n + j - 1] * w[j - 1]) * h
+                    + cl * (w[j + 1] - 2.0 * w[j] + w[j - 1]) - cq * w[j] + cx * (u[j] - u[j - 1]))
+
+
+@njit(cache=True)
+def _combine(Y, K, S, A, hs, ca):
+    """S = Y + hs K;  A += ca K (rows)."""
+    m, n = Y.shape
+    for k in range(m):
+        for i in range(n):
+            S[k, i] = Y[k, i] + hs * K[k, i]
+            A[k, i] += ca * K[k, i]
+
+
+@njit(cache=True)
+def lin_period_rows(stages, coef, n, q, dz, nu, chi, dt, R, W, U):
+    """`lin_period` with precomputed coefficients, vectors as rows and one q per row, in place."""
+    m = R.shape[0]
+    kR = np.empty((m, n)); kW = np.empty((m, n + 1)); kU = np.empty((m, n))
+    sR = np.empty((m, n)); sW = np.empty((m, n + 1)); sU = np.empty((m, n))
+    aR = np.empty((m, n)); aW = np.empty((m, n + 1)); aU = np.empty((m, n))
+    W[:, 0] = 0.0
+    W[:, n] = 0.0
+    hstep = (0.5 * dt, 0.5 * dt, dt)
+    for s in range(stages.shape[0]):
+        aR[:, :] = 0.0; aW[:, :] = 0.0; aU[:, :] = 0.0
+        _rhs_rows(stages[s, 0], coef[s, 0], n, q, dz, nu, chi, R, W, U, kR, kW, kU)
+        for st in range(1, 4):
+            hs, ca = hstep[st - 1], (1.0 if st == 1 else 2.0)
+            _combine(R, kR, sR, aR, hs, ca); _combine(W, kW, sW, aW, hs, ca); _combine(U, kU, sU, aU, hs, ca)
+            _rhs_rows(stages[s, st], coef[s, st], n, q, dz, nu, chi, sR, sW, sU, kR, kW, kU)
+        c = dt / 6.0
+        for k in range(m):
+            for i in range(n):
+                R[k, i] += c * (aR[k, i] + kR[k, i])
+                U[k, i] += c * (aU[k, i] + kU[k, i])
+            for i in range(n + 1):
+                W[k, i] += c * (aW[k, i] + kW[k, i])
