@@ -87,10 +87,10 @@ def field_differences(ref: dict, other: dict) -> dict:
     return out
 
 
-def compare_settings(ref: dict, other: dict) -> dict:
+def compare_settings(ref: dict, other: dict, metrics=METRICS) -> dict:
     """Each metric's mean ± seed error per setting and the z of their difference."""
     rows = {}
-    for m in METRICS:
+    for m in metrics:
         a, ea = mean_err(s.get(m) for s in ref["metrics"])
         b, eb = mean_err(s.get(m) for s in other["metrics"])
         z = (b - a) / np.hypot(ea, eb) if np.isfinite(ea) and np.isfinite(eb) and np.hypot(ea, eb) > 0 else float("nan")
