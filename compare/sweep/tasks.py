@@ -272,6 +272,22 @@ def _launch(cmd: list[str], cdir: Path, env: dict, stage: str, host: str) -> tup
     return proc.returncode, body, seconds, log_path
 
 
+def _hash_mismatch(query: Query, got, declared: str) -> str:
+    """Why an output carries another hash than the worker declared. The worker computes the hash with
+    the code it imported when the sweep started, the stage runs the code on disk now: if a fresh
+    process declares what the output carries, the code changed under the running sweep."""
+    what = (f"exit 0 but {query.outputs[0].name} was not made from the inputs the stage declared (it carries "
+            f"input hash {str(got)[:12]}, the stage declared {declared[:12]})")
+    try:
+        fresh = query._foreign_hash()
+    except Exception:  # noqa: BLE001 - the diagnosis is optional; the failure stands either way
+        fresh = None
+    if fresh is not None and fresh == got:
+        what += (f": the code on disk changed after this sweep's workers started (a fresh process declares "
+                 f"{fresh[:12]}); rerun the sweep")
+    return what
+
+
 def _classify(res: dict, rc: int, body: str, query: Query, h: str | None, log_path: Path) -> dict:
     from granconv.artifacts import stored_hash
 
@@ -281,9 +297,7 @@ def _classify(res: dict, rc: int, body: str, query: Query, h: str | None, log_pa
             return {**res, "status": "failed", "reason": f"exit 0 but {bad.name} missing or incomplete"}
         got = stored_hash(query.outputs[0])
         if h is not None and got != h:
-            return {**res, "status": "failed", "reason": f"exit 0 but {query.outputs[0].name} was not made from "
-                                                         f"the inputs the stage declared (it carries input hash "
-                                                         f"{str(got)[:12]}, the stage declared {h[:12]})"}
+            return {**res, "status": "failed", "reason": _hash_mismatch(query, got, h)}
         return {**res, "status": "done"}
     if rc == 2 and UNAVAILABLE_MARK in body:
         return {**res, "status": "unavailable", "reason": _reason(body)}
