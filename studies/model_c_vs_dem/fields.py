@@ -108,6 +108,26 @@ def pressure_check(dem, model) -> dict:
     return {"bins": rows, "nu_J": float(model.values["jamming_fraction"]), "nu_max_dem": float(nu.max())}
 
 
+def energy_terms(fs, model, gamma: float) -> np.ndarray:
+    """Per cycle, over the box (per unit gap area, ρ_s = 1): the work of the vibration on the DEM's bed,
+    2π⟨Σ j_z (Γ sin φ − 1)⟩ over its phase frames, and what model C's closures dissipate at the DEM's own
+    ρ, T_g: bulk cooling Σ D(ρ, T_g) and the wall losses of the cells along the four walls. The work from
+    the even and the odd frames alone (8 each) shows the quadrature error of the 16 frames (impacts are sharp)."""
+    decl, p = model.decl, model.eos_params
+    ph = fs.groups["phase"]
+    phase = np.asarray(ph["phase"], float)
+    r, jz = np.asarray(ph["rho"], float), np.asarray(ph["jz"], float)
+    T = np.nan_to_num(np.asarray(ph["T_g"], float))
+    dx, dz = fs.grid.x[1] - fs.grid.x[0], fs.grid.z[1] - fs.grid.z[0]
+    acc = gamma * np.sin(phase)[:, None, None] - 1.0
+    per_frame = np.sum(jz * acc, axis=(1, 2)) * dx * dz
+    work, even, odd = (2 * np.pi * np.mean(w) for w in (per_frame, per_frame[0::2], per_frame[1::2]))
+    cool = 2 * np.pi * np.mean(np.sum(decl.cooling.py_func(r, T, p), axis=(1, 2))) * dx * dz
+    q = decl.wall_loss.py_func(r, T, p)
+    walls = 2 * np.pi * np.mean((q[:, 0, :].sum(1) + q[:, -1, :].sum(1)) * dx + (q[:, :, 0].sum(1) + q[:, :, -1].sum(1)) * dz)
+    return np.array([work, cool, walls, even, odd])
+
+
 def lateral(group, name: str, floor: float):
     """Lateral mean over cells with ρ ≥ floor and its 1σ (cell errors in quadrature / n)."""
     val, se = field(group, name, floor)
@@ -200,7 +220,20 @@ def make_figure(case_dir: Path, out: Path) -> dict:
                  f"{v['contact_modulus']:.3g}) against the DEM at the grains' own parameters, no fit", fontsize=10.5)
     fig.savefig(out, dpi=140, facecolor="white")
     plt.close(fig)
-    return {"agreement": agreement(dem, sol, floor), "pressure": chk, "load": os.getloadavg()[0]}
+    gamma = float(case["drive"]["gamma"])
+    en, en_err = seed_series(case_dir, lambda fs: energy_terms(fs, model, gamma))
+    energy = {"dem_work": [en[0], en_err[0]], "closure_bulk_dissipation": [en[1], en_err[1]],
+              "closure_wall_loss": [en[2], en_err[2]], "dem_work_even_frames": [en[3], en_err[3]],
+              "dem_work_odd_frames": [en[4], en_err[4]], "solution_budget": solution_budget(case_dir)}
+    return {"agreement": agreement(dem, sol, floor), "pressure": chk, "energy": energy, "load": os.getloadavg()[0]}
+
+
+def solution_budget(case_dir: Path) -> dict:
+    """The solution's own energy budget over its last period (work, dissipated, wall losses, floor)."""
+    import h5py
+    with h5py.File(case_dir / "solution_C.h5") as f:
+        b = json.loads(f.attrs["stats_json"]).get("energy_budget", {})
+    return {k: float(np.diff(v)[-1]) for k, v in b.items() if len(v) > 1}
 
 
 def main(argv=None) -> int:
@@ -211,8 +244,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     res = make_figure(a.case_dir, a.out)
     if a.json:
-        a.json.write_text(json.dumps(res, indent=1))
-    print(json.dumps(res["agreement"], indent=1))
+        a.json.write_text(json.dumps(res, indent=1, default=float))
+    print(json.dumps({"agreement": res["agreement"], "energy": res["energy"]}, indent=1, default=float))
     return 0
 
 
