@@ -5,8 +5,10 @@ the documented hook GRANCONV_SWEEP_CLI) that follows the stage contract exactly:
 inputs with `open_artifact` (refusing partial files), prints its would-be input hash on
 `--input-hash`, skips when up to date, writes atomically with that hash in its record, and computes deterministic numbers from the case seed
 and its inputs, slowly, in chunks, so that a kill lands mid-stage and mid-write. That
-isolates what the engine guarantees from the cost and the progress of the real stages;
-tests against the real stages follow (skipped until they land).
+isolates what the engine guarantees from the cost and the progress of the real stages
+(tests/compare/test_sweep_real.py runs the real ones). The sweeps whose subject is not the
+cluster's start-up run on one shared cluster (`--scheduler ADDRESS`, the `cluster` fixture);
+the kill tests and the lock test start their own, as `granconv sweep` does by default.
 """
 from __future__ import annotations
 
@@ -43,8 +45,19 @@ def load_case(path):
 
 case_config = dict
 
-SLEEP = float(os.environ.get("STANDIN_SLEEP", "0.4"))
-CG_VERSION = 1
+
+def setting(name, default):
+    """A knob of the stand-in: OUT/../standin.json (a test on the shared cluster, whose workers'
+    environment it cannot change), else the environment, else the default."""
+    p = Path(os.environ.get("GRANCONV_SWEEP_DIR", "/nonexistent")).parent / "standin.json"
+    if p.is_file():
+        knobs = json.loads(p.read_text())
+        if name in knobs:
+            return knobs[name]
+    return os.environ.get(name, default)
+
+SLEEP = float(setting("STANDIN_SLEEP", "0.4"))
+CG_VERSION = int(setting("STANDIN_CG_VERSION", "1"))  # the stage's code version: part of its hash
 
 def slow_write(f, name, data):
     d = f.create_dataset(name, shape=data.shape, dtype=data.dtype)
@@ -75,7 +88,7 @@ def ask(a, h):
 
 def main(a):
     stage = a[0]
-    if stage in os.environ.get("STANDIN_UNAVAILABLE", "").split(","):
+    if stage in setting("STANDIN_UNAVAILABLE", "").split(","):
         print(f"granconv: error: stage {stage!r} is not available in this build", file=sys.stderr); return 2
     if stage == "dem":
         case = load_case(a[1]); out = Path(a[a.index("--out") + 1])
@@ -172,6 +185,35 @@ def standin(tmp_path):
     return {"GRANCONV_SWEEP_CLI": f"{sys.executable} {p}", "STANDIN_SLEEP": "0.1"}
 
 
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """One Dask cluster for the sweeps whose subject is not the cluster's start-up (`--scheduler ADDRESS`),
+    configured as the engine configures its own (`open_client`); its workers start with the stand-in in
+    their environment, and a test sets other knobs in OUT/../standin.json. Yields (address, environment)."""
+    from compare.sweep.engine import open_client
+    from compare.sweep.file import load_sweep
+
+    d = tmp_path_factory.mktemp("cluster")
+    script = d / "standin.py"
+    script.write_text(STANDIN)
+    env = {"GRANCONV_SWEEP_CLI": f"{sys.executable} {script}", "STANDIN_SLEEP": "0.1"}
+    mp = pytest.MonkeyPatch()
+    for k, v in env.items():
+        mp.setenv(k, v)
+    try:
+        client, local, _ = open_client("local", 2, load_sweep(write_sweep(d / "in")), d)
+    finally:
+        mp.undo()
+    client.close()
+    yield local.scheduler_address, env
+    local.close()
+
+
+def knobs(out: Path, **values) -> None:
+    """Stand-in settings for the sweep in `out` on the shared cluster."""
+    (out.parent / "standin.json").write_text(json.dumps(values))
+
+
 def write_sweep(d: Path, extra: str = "", stages: str = STAGES) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     p = d / "tiny.toml"
@@ -215,11 +257,12 @@ def states(out: Path) -> dict:
     return {(c, s): v["status"] for c, cs in st["cases"].items() for s, v in cs.items()}
 
 
-def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
+def test_sweep_runs_resumes_and_redoes_changed(tmp_path, cluster):
+    addr, standin = cluster
     sweep = write_sweep(tmp_path / "in")
     sweep.write_text(sweep.read_text().replace("[1, 2, 3]", "[1, 2]"))
     out = tmp_path / "out"
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=standin, timeout=240)
     assert p.returncode == 0, p.stdout + p.stderr
     st = states(out)
     assert len(st) == 2 * 7 and set(st.values()) == {"done"}, st
@@ -229,7 +272,7 @@ def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
     assert len(logs) == 2 and "=== exit 0" in logs[0].read_text()
 
     # rerun: every stage skipped by its own rule (the would-be input hash it reports), nothing relaunched
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=standin, timeout=240)
     assert p.returncode == 0, p.stderr
     assert set(states(out).values()) == {"up-to-date"}
     assert logs[0].read_text().count("=== exit") == 1
@@ -239,7 +282,7 @@ def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
     case = logs[0].parent.parent
     with h5py.File(case / "particles.h5", "r+") as f:
         f.attrs["input_hash"] = "0" * 64
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=standin, timeout=240)
     assert p.returncode == 0, p.stderr
     st = states(out)
     assert st[(case.name, "dem")] == "done" and st[(case.name, "cg")] == "up-to-date", st
@@ -247,9 +290,8 @@ def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
     assert results(out) == first
 
     # changed code in one stage: that stage and everything downstream is redone, the rest skipped
-    script = Path(standin["GRANCONV_SWEEP_CLI"].split()[1])
-    script.write_text(script.read_text().replace("CG_VERSION = 1", "CG_VERSION = 2"))
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    knobs(out, STANDIN_CG_VERSION="2")
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=standin, timeout=240)
     assert p.returncode == 0, p.stderr
     st = states(out)
     assert all(st[(c, s)] == "done" for c, s in st if s in ("cg", "fit_A", "fit_B", "compare")), st
@@ -258,7 +300,7 @@ def test_sweep_runs_resumes_and_redoes_changed(tmp_path, standin):
     assert results(out)[f"{case.name}/fields.h5"] != first[f"{case.name}/fields.h5"]
 
 
-def test_failures_are_contained_tabled_and_retried(tmp_path, standin):
+def test_failures_are_contained_tabled_and_retried(tmp_path, cluster):
     # seed 2's case blows up in both solves (exit 3); seed 3's cg crashes once (SIGKILL) and is retried
     sweep = write_sweep(tmp_path / "in", extra='[[zip]]\n"continuum.T" = [10.0, 600.0, 10.0]\n"run.cycles" = [20, 21, 22]\n')
     sweep.write_text(sweep.read_text().replace('"run.seed" = [1, 2, 3]', '"run.seed" = [1]').replace(
@@ -269,8 +311,8 @@ def test_failures_are_contained_tabled_and_retried(tmp_path, standin):
     assert len(names) == 3
     (out / names[2]).mkdir(parents=True)
     (out / names[2] / "crash_once").write_text("")
-    env = {**standin, "STANDIN_UNAVAILABLE": ""}
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=env, timeout=240)
+    addr, env = cluster
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=env, timeout=240)
     assert p.returncode == 1, p.stdout + p.stderr
     st = states(out)
     assert st[(names[1], "solve_A")] == "failed" and st[(names[1], "compare")] == "blocked"
@@ -289,11 +331,12 @@ def test_failures_are_contained_tabled_and_retried(tmp_path, standin):
     assert s.returncode == 0 and "finished" in s.stdout and "2 failure(s)" in s.stdout
 
 
-def test_unavailable_stage_is_skipped_not_failed(tmp_path, standin):
+def test_unavailable_stage_is_skipped_not_failed(tmp_path, cluster):
+    addr, env = cluster
     sweep = write_sweep(tmp_path / "in")
     sweep.write_text(sweep.read_text().replace('[1, 2, 3]', '[1]'))
-    env = {**standin, "STANDIN_UNAVAILABLE": "fit,compare,report"}
-    p = run_cli("sweep", sweep, "--out", tmp_path / "out", "--workers", 1, env=env, timeout=240)
+    knobs(tmp_path / "out", STANDIN_UNAVAILABLE="fit,compare,report")
+    p = run_cli("sweep", sweep, "--out", tmp_path / "out", "--scheduler", addr, env=env, timeout=240)
     assert p.returncode == 0, p.stdout + p.stderr
     st = states(tmp_path / "out")
     assert {st[k] for k in st if k[1] in ("fit_A", "fit_B")} == {"unavailable"}
@@ -397,7 +440,7 @@ def test_existing_scheduler_by_address(tmp_path, standin, monkeypatch):
         assert f"scheduler {addr}: 1 workers" in p.stderr
 
 
-def test_disk_warning_and_keep_dumps_pass_through(tmp_path, standin):
+def test_disk_warning_and_keep_dumps_pass_through(tmp_path, cluster):
     """A sweep whose DEM output cannot fit warns before it starts; --keep-dumps reaches `granconv dem`."""
     from compare.sweep.engine import estimate_dem_bytes
     from compare.sweep.file import load_sweep
@@ -413,7 +456,8 @@ def test_disk_warning_and_keep_dumps_pass_through(tmp_path, standin):
     import shutil as _sh
     if need < _sh.disk_usage(tmp_path).free:
         pytest.skip("this disk is large enough for the test sweep")
-    p = run_cli("sweep", sweep, "--out", tmp_path / "out", "--workers", 1, "--keep-dumps", env=standin, timeout=240)
+    addr, standin = cluster
+    p = run_cli("sweep", sweep, "--out", tmp_path / "out", "--scheduler", addr, "--keep-dumps", env=standin, timeout=240)
     assert p.returncode == 0, p.stderr
     warn = [ln for ln in p.stderr.splitlines() if "warning" in ln]
     assert warn and "GB" in warn[0] and "with raw dumps kept" in warn[0] and "free" in warn[0]
@@ -421,11 +465,12 @@ def test_disk_warning_and_keep_dumps_pass_through(tmp_path, standin):
     assert "--keep-dumps" in log and "--quiet" in log   # [options] reach the stage's CLI too
 
 
-def test_seeds_run_dem_and_cg_per_seed_then_combine_the_fields(tmp_path, standin):
+def test_seeds_run_dem_and_cg_per_seed_then_combine_the_fields(tmp_path, cluster):
+    addr, standin = cluster
     sweep = write_sweep(tmp_path / "in")
     sweep.write_text("seeds = [3, 5]\n" + sweep.read_text().replace('[axes]\n"run.seed" = [1, 2, 3]\n', ""))
     out = tmp_path / "out"
-    p = run_cli("sweep", sweep, "--out", out, "--workers", 2, env=standin, timeout=240)
+    p = run_cli("sweep", sweep, "--out", out, "--scheduler", addr, env=standin, timeout=240)
     assert p.returncode == 0, p.stdout + p.stderr
     st = states(out)
     assert {s for _, s in st} == {"dem_seed3", "dem_seed5", "cg_seed3", "cg_seed5", "seeds", "fit_A", "fit_B",
