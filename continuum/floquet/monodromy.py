@@ -172,6 +172,7 @@ def scan_gamma(model: Column, gamma: float, nz: int, qs=None, nsteps=None, cfl: 
     if adaptive and refine:
         seeds = np.linspace(qmin, qmax, nq) if qs is None else np.asarray(qs, float)
         a = adaptive_scan(bs, float(seeds.min()), float(seeds.max()), 0, q_tol=q_tol, seeds=seeds)
+        bs.coef = None  # the kernel's coefficients (1.5x the stages' memory) are remade if the Scan's base is used again
         picked = [min(a.samples, key=lambda x: abs(x.q - q)) for q in seeds]
         return Scan(float(gamma), seeds, np.array([p.sigma for p in picked]), a.sigma_max, a.q_max, bs.info(),
                     [np.array([p.mu]) for p in picked], time.perf_counter() - t0, a.matvecs, a, bs)
@@ -186,6 +187,7 @@ def scan_gamma(model: Column, gamma: float, nz: int, qs=None, nsteps=None, cfl: 
         if refine:
             smax, qm, _, _, n2 = max_sigma(bs, qs[max(i - 1, 0)], qs[min(i + 1, len(qs) - 1)], 3)
             nmv += n2
+    bs.coef = None
     return Scan(float(gamma), np.asarray(qs), np.asarray(sig), smax, qm, bs.info(), mus,
                 time.perf_counter() - t0, nmv, None, bs)
 
@@ -443,13 +445,17 @@ def adaptive_scan(base: BaseState, qmin: float = 0.05, qmax: float = 2.0, nq: in
 def _local_top(base: BaseState, qc: float, v0, q_tol: float, lo: float, hi: float, pool=(), steps: int = 8) -> list:
     """Samples at qc and qc +- q_tol, walked uphill by q_tol until the highest one has a neighbour on
     each side (or sits on the bound lo/hi); sorted by q. A side sample starts from the vector of the
-    `pool` sample (another Gamma) at the same q when there is one within q_tol / 4, else from mid's."""
-    mid = sample_q(base, qc, v0=v0)
-
-    def start(q):
+    `pool` sample (another Gamma) at the same q when there is one within q_tol / 4, else from mid's
+    (then mid is solved first); the solves that can start together run in lockstep."""
+    def pooled(q):
         near = min(pool, key=lambda s: abs(s.q - q)) if pool else None
-        return near.vector if near is not None and abs(near.q - q) <= 0.25 * q_tol else mid.vector
-    pts = [mid] + [sample_q(base, q, v0=start(q)) for q in (qc - q_tol, qc + q_tol) if lo <= q <= hi]
+        return near.vector if near is not None and abs(near.q - q) <= 0.25 * q_tol else None
+    sides = [q for q in (qc - q_tol, qc + q_tol) if lo <= q <= hi]
+    if all(pooled(q) is not None for q in sides):
+        pts = sample_many(base, [qc] + sides, [v0] + [pooled(q) for q in sides])
+    else:
+        mid = sample_q(base, qc, v0=v0)
+        pts = [mid] + sample_many(base, sides, [pooled(q) if pooled(q) is not None else mid.vector for q in sides])
     pts.sort(key=lambda x: x.q)
     for _ in range(steps):
         i = int(np.argmax([x.sigma for x in pts]))
