@@ -5,7 +5,7 @@ Mass, momentum and granular temperature, with no free constant beyond the grains
 
     ∂t ρ   + ∇·(ρv)                         = 0
     ∂t ρv  + ∇·(ρv⊗v + P I − τ)             = ρ a(t),          a = ẑ(Γ sin t − 1)
-    ∂t E   + ∇·((E + P)v − τ·v + q)         = ρ v·a(t) − D,     E = ρ(T + |v|²/2)
+    ∂t E   + ∇·((E + P)v − τ·v + q)         = ρ v·a(t) − D,     E = ρ(T + e_c(ρ) + |v|²/2)
 
 T is the granular temperature per unit mass and per degree of freedom (2D: internal energy
 per unit mass = T), τ = μ(∇v + ∇vᵀ − (∇·v)I) + λ(∇·v)I, q = −κ∇T. The solver's density ρ is the
@@ -66,7 +66,8 @@ would stop any explicit step; μ and κ are limited harmonically to their values
 (`mfp_max`, default the box's smaller side): 1/μ' = 1/μ + 1/(√(2/π) ℓmax ρ√T), κ likewise (×4,
 the dilute 2D ratio κ/μ). In the bed (ℓ ~ σ) the change is < 1e-2 relative.
 
-The grains' density does not enter (every term is per unit mass); it converts stresses to SI.
+The grains' density enters only through the contact stiffness K = E*/(ρ_s (g/ω)²); otherwise every term
+is per unit mass, and ρ_s converts stresses to SI.
 """
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ NU_F, NU_C = 0.69, 0.82  # disks: freezing and random close packing (Torquato 19
 NAME = "C"
 SECTION = "model_c"
 TITLE = "model C: granular hydrodynamics of inelastic disks (Enskog closures, temperature equation)"
-ENERGY = True  # a fourth conserved variable E = ρ(T + |v|²/2) (see continuum.models.base)
+ENERGY = True  # a fourth conserved variable E = ρ(T + e_c + |v|²/2) (see continuum.models.base)
 PARAMETERS = {
     "restitution": parameter(None, 0.05, 1.0, optional=True, units="1",
                              doc="grain-grain restitution e (default: grains.restitution)"),
