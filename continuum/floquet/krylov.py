@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eig, schur
+from scipy.linalg import LinAlgError, eig, schur
 
 
 @dataclass
@@ -32,18 +32,33 @@ def _ritz(H: np.ndarray, j: int, k: int):
 
 
 def _restart(V: np.ndarray, H: np.ndarray, m: int, keep: int) -> int:
-    """Truncate the factorisation A V_m = V_{m+1} H to the Schur vectors of the `keep` dominant Ritz values."""
+    """Truncate the factorisation A V_m = V_{m+1} H to the Schur vectors of the `keep` dominant Ritz values.
+
+    When LAPACK cannot reorder the Schur form (Ritz values of almost equal modulus at the cut: "leading
+    eigenvalues do not satisfy sort condition"), the cut moves to the widest gap in modulus among the
+    keep..m-1 largest; failing that, the process restarts from the dominant Ritz vector alone."""
     w = np.sort(np.abs(np.linalg.eigvals(H[:m, :m])))[::-1]
-    thr = 0.5 * (w[keep - 1] + w[keep]) if keep < m else 0.0
-    T, Z, p = schur(H[:m, :m], output="real", sort=lambda re, im: np.hypot(re, im) > thr)
-    p = max(int(p), 1)
-    b = H[m, m - 1] * Z[m - 1, :p]
-    V[:, :p] = V[:, :m] @ Z[:, :p]
-    V[:, p] = V[:, m]
+    wide = max(range(keep, m), key=lambda p: (w[p - 1] - w[p]) / max(w[p - 1], 1e-300))
+    for cut in (keep, wide):
+        thr = 0.5 * (w[cut - 1] + w[cut])
+        try:
+            T, Z, p = schur(H[:m, :m], output="real", sort=lambda re, im: np.hypot(re, im) > thr)
+        except LinAlgError:
+            continue
+        p = max(int(p), 1)
+        b = H[m, m - 1] * Z[m - 1, :p]
+        V[:, :p] = V[:, :m] @ Z[:, :p]
+        V[:, p] = V[:, m]
+        H[:, :] = 0.0
+        H[:p, :p] = T[:p, :p]
+        H[p, :p] = b
+        return p
+    _, Y = _ritz(H, m, 1)
+    x = V[:, :m] @ Y[:, 0]
+    v = np.real(x) + np.imag(x)
+    V[:, 0] = v / np.linalg.norm(v)
     H[:, :] = 0.0
-    H[:p, :p] = T[:p, :p]
-    H[p, :p] = b
-    return p
+    return 0
 
 
 def _solver(n: int, k: int, v0, tol: float, ncv: int, keep: int, maxmv: int):

@@ -10,7 +10,9 @@ The z-discretisation is the exact Jacobian of `base_state.base_rhs` (same stagge
 cells, w1 on faces, u1 = w1 = 0 on the walls via odd ghosts / wall faces), the x-derivative is exact
 (Fourier), and RK4 is linearised stage by stage using the stored base stages, so at q = 0 the
 propagator over a period is exactly the derivative of the discrete period map (Newton uses it).
-Blocks: arrays (nz, m) / (nz+1, m) hold m perturbations at once.
+Blocks: arrays (nz, m) / (nz+1, m) hold m perturbations at once (`lin_period`, the first kernel, kept
+as the reference); `period_map` runs `lin_period_rows`: coefficients of the base state precomputed once,
+vectors as rows (m, nz), one q per row.
 """
 from __future__ import annotations
 

@@ -89,3 +89,25 @@ def test_threshold_search_at_the_documented_parameters_new_equals_old(monkeypatc
     monkeypatch.setattr(M, "REFERENCE", True)
     at.append(M.scan_gamma(model, new[0], nz, qmin=0.1, qmax=1.5, nq=8).sigma_max)
     assert abs(at[0] - at[1]) < 1e-6              # sigma at the maximiser, both routes
+
+
+@pytest.mark.parametrize("fail", [1, 2])
+def test_krylov_schur_survives_a_schur_form_lapack_cannot_reorder(stiff, monkeypatch, fail):
+    """Ritz values of almost equal modulus at the restart's cut made LAPACK refuse to reorder (seen at
+    Gamma = 0.5 and at b = 1 on nz = 300-450): the restart moves the cut, or restarts from one vector."""
+    import continuum.floquet.krylov as K
+    from scipy.linalg import LinAlgError, schur
+
+    calls = {"n": 0}
+
+    def refusing(*a, **kw):
+        calls["n"] += 1
+        if calls["n"] <= fail:
+            raise LinAlgError("Leading eigenvalues do not satisfy sort condition.")
+        return schur(*a, **kw)
+    monkeypatch.setattr(K, "schur", refusing)
+    q = 0.3
+    mu = np.linalg.eigvals(period_map(stiff, q, np.eye(nvec(30))))
+    ref = mu[np.argsort(-np.abs(mu))][:2]
+    d = dominant(lambda v: period_map(stiff, q, v), nvec(30), k=2, tol=1e-12, ncv=5, keep=3)
+    assert calls["n"] >= fail and d.converged and np.allclose(np.abs(d.values), np.abs(ref), rtol=1e-9, atol=0)
