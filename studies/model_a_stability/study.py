@@ -9,6 +9,7 @@ Stages (results appended to the JSON after each item, so a partial run is usable
   gmax   max_q sigma_eff vs Gamma on 0 .. 2
   var    variants at Gamma = 1.2: chi, b, height, T, R
   direct direct integration of the linear problem vs the Floquet multiplier
+  adaptive the interior maximum by the adaptive q scan: reference vs Gamma, variants at Gamma = 1.2
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numpy as np
 from granconv.artifacts import atomic_path
 
 from continuum.floquet.base_state import Column, base_state, min_cells
-from continuum.floquet.monodromy import scan_q, max_sigma, direct_growth, floquet
+from continuum.floquet.monodromy import adaptive_scan, scan_q, max_sigma, direct_growth, floquet
 
 REF = Column.of("A", T=10.0, R=10.0, H=10.0, chi=0.0, b=0.0, mean_density=0.5)
 Q_CURVE = np.round(np.concatenate([[0.02, 0.05], np.arange(0.1, 2.51, 0.1)]), 4)
@@ -150,8 +151,36 @@ def stage_direct(data):
         yield
 
 
+def _adaptive_row(m, n: int) -> dict:
+    t0, c0 = time.perf_counter(), time.process_time()
+    a = adaptive_scan(base_state(m, n), 0.1, 2.0, 12)
+    top = None if a.q_interior is None else min(a.samples, key=lambda x: abs(x.q - a.q_interior))
+    return {"nz": n, "interior_max": a.interior_max, "q_interior": a.q_interior,
+            "branch_at_interior_max": None if top is None else top.branch, "sigma_max_q_ge_0_1": a.sigma_max,
+            "q_max": a.q_max, "samples": len(a.samples), "seconds": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0}
+
+
+def stage_adaptive(data):
+    """The interior maximum by the adaptive q scan on [0.1, 2] (the gmax and var stages' fixed grids step
+    over the resonance tongues): the reference against Gamma, then the variants at Gamma = 1.2 whose base
+    state exists (H = 20 and T = 3 have none, see the var stage)."""
+    out = data.setdefault("adaptive", {})
+    items = [(f"reference @ {g}", REF.with_(gamma=g), None) for g in (1.2, 1.0, 1.1, 1.3, 1.4, 1.6, 1.8, 0.5)]
+    items += [(f"{name} @ 1.2", REF.with_(gamma=1.2, **kw), kw) for name, kw in VARIANTS if name not in ("H=20", "T=3")]
+    for key, m, kw in items:
+        if key in out:
+            continue
+        n = max(300, min_cells(m)) if kw is None else int(math.ceil(min_cells(m) / 10.0) * 10)
+        try:
+            out[key] = {"gamma": m.gamma, "params": kw or {}, **_adaptive_row(m, n)}
+        except Exception as e:  # a failed base state is a result too
+            out[key] = {"gamma": m.gamma, "params": kw or {}, "nz": n, "error": f"{e.__class__.__name__}: {e}"}
+        yield
+
+
 STAGES = {"base": stage_base, "curves": stage_curves, "conv": stage_conv, "gmax": stage_gmax,
-          "var": stage_var, "direct": stage_direct}
+          "var": stage_var, "direct": stage_direct, "adaptive": stage_adaptive}
 
 
 def main():
