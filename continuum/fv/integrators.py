@@ -34,27 +34,22 @@ class _Base:
         shape = (scheme.nvar, scheme.grid.nz, scheme.grid.nx)
         self._U1 = np.empty(shape)
         self._U2 = np.empty(shape)
-        self._vx = np.empty(shape[1:])
-        self._vz = np.empty(shape[1:])
+        self._Ur = np.empty(shape)
 
-    def _relax(self, U, t, h):
-        m = self.s.model
-        if not m.has_relax or h == 0.0:
+    def _relax(self, U, t, h, out=None, scan=False):
+        """The model's stiff relaxation over h into out (in place without out); U itself if it has none."""
+        if not self.s.model.has_relax or h == 0.0:
             return U
-        vx, vz = np.divide(U[1], U[0], out=self._vx), np.divide(U[2], U[0], out=self._vz)
-        m.relax(U[0], vx, vz, t, h)
-        np.multiply(U[0], vx, out=U[1])
-        np.multiply(U[0], vz, out=U[2])
-        return U
+        return self.s.relax(U, U if out is None else out, t, h, scan=scan)
 
-    def _runge_kutta(self, U, t, dt, viscous):
-        """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified)."""
+    def _runge_kutta(self, U, t, dt, viscous, scan=False):
+        """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified); `scan`: see Scheme.stage."""
         s, U1, U2 = self.s, self._U1, self._U2
         out = np.empty_like(U)
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                 # U1 = U + dt L(U)
         s.stage(U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0, viscous)         # U2 = ¾U + ¼(U1 + dt L(U1))
         # (U + 2 U3*)/3, not U/3 + (2/3) U3*: fl(1/3) + fl(2/3) = 1 − 2⁻⁵⁴ would drift the mass systematically
-        s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous)
+        s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous, scan=scan)
         s.end_step()
         return out
 
@@ -78,10 +73,12 @@ class Explicit(_Base):
         return adv, visc
 
     def step(self, U, t, dt):
-        if self.s.model.has_relax:
-            U = self._relax(U.copy(), t, 0.5 * dt)
-        U = self._runge_kutta(U, t, dt, viscous=True)
-        return self._relax(U, t + 0.5 * dt, 0.5 * dt)
+        """One step; the last pass over the new state (the last stage, or the relaxation) also scans it."""
+        relax = self.s.model.has_relax and dt != 0.0
+        if relax:
+            U = self._relax(U, t, 0.5 * dt, out=self._Ur)
+        U = self._runge_kutta(U, t, dt, viscous=True, scan=not relax)
+        return self._relax(U, t + 0.5 * dt, 0.5 * dt, scan=True)
 
 
 class ExplicitRK2(Explicit):
@@ -94,12 +91,12 @@ class ExplicitRK2(Explicit):
         adv, visc = super().limits(rate)
         return adv, visc * (VISC_STABLE_RK2 / VISC_STABLE)
 
-    def _runge_kutta(self, U, t, dt, viscous):
+    def _runge_kutta(self, U, t, dt, viscous, scan=False):
         """SSP-RK2 from U over dt; a new array."""
         s, U1 = self.s, self._U1
         out = np.empty_like(U)
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                  # U1 = U + dt L(U)
-        s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous)           # (U + U1 + dt L(U1)) / 2
+        s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous, scan=scan)  # (U + U1 + dt L(U1)) / 2
         s.end_step()
         return out
 
@@ -130,9 +127,10 @@ class IMEX(_Base):
 
     def step(self, U, t, dt):
         h = 0.5 * dt
-        if self.s.model.has_relax or self.visc is not None:
+        if self.s.model.has_relax:
+            U = self._relax(U, t, h, out=self._Ur)
+        elif self.visc is not None:
             U = U.copy()
-        U = self._relax(U, t, h)
         U = self._viscous(U, h)
         U = self._runge_kutta(U, t, dt, viscous=False)
         U = self._viscous(U, h)

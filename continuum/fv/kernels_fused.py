@@ -245,8 +245,9 @@ def _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, 
 
 @numba.njit(**_OPTS)
 def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic):
-    """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1)."""
+                nu, chi, periodic, scan, rowscan):
+    """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1); with `scan`, each
+    output row is scanned while in cache (`scan_row` into rowscan[k])."""
     nz, nx = Us.shape[1], Us.shape[2]
     idx, idz = 1.0 / dx, 1.0 / dz
     ix2, iz2, ixz = 1.0 / (dx * dx), 1.0 / (dz * dz), 0.25 / (dx * dz)
@@ -263,6 +264,8 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
     FX = np.empty(3 * (nx + 2))
     FZL = np.empty(3 * (nx + 2))  # the z-face below the current row
     FZH = np.empty(3 * (nx + 2))  # and above it
+    RB = np.empty(nx)  # the scan's rates and codes of one row
+    CB = np.empty(nx)
     # prologue: ring rows k_lo−1 … k_lo+1, the slopes of row k_lo, the z-face below it
     if k_lo == 0:
         for kk in (-1, 0, 1):
@@ -285,57 +288,110 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
         _x_faces(eos, R, V, W, C, kk, XR, XU, XW, FX, p, nx, periodic)
         _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, dt, idx, idz, ax, az,
                     nu, chi, ix2, iz2, ixz, nx)
+        if scan:
+            scan_row(eos, out, kk, RB, CB, rowscan, p, rmax, idx, idz, nx)
         s = 1 - s
         FZL, FZH = FZH, FZL
 
 
 @numba.njit(**_OPTS)
-def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic):
-    """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d."""
+def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
+                scan, rowscan):
+    """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d (and its scan, see `stage_block`)."""
     stage_block(eos, U0, Us, out, src, has_src, 0, Us.shape[1], a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic)
+                nu, chi, periodic, scan, rowscan)
 
 
 @numba.njit(parallel=True, **_OPTS)
 def fused_stage_rows(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
-                     blocks):
+                     scan, rowscan, blocks):
     """The same stage with the rows split into `blocks` bands run in parallel (prange)."""
     nz = Us.shape[1]
     for q in numba.prange(blocks):
         stage_block(eos, U0, Us, out, src, has_src, q * nz // blocks, (q + 1) * nz // blocks, a0, b, d, dt,
-                    dx, dz, ax, az, p, rmax, nu, chi, periodic)
+                    dx, dz, ax, az, p, rmax, nu, chi, periodic, scan, rowscan)
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def scan_cell(eos, rho, m1, m2, p, rmax, idx, idz):
+    """(rate (|vx|+c)/dx + (|vz|+c)/dz, bad code) of one cell; codes as `Scheme.scan`, first failing test wins."""
+    inv = 1.0 / rho
+    u = m1 * inv
+    w = m2 * inv
+    _P, c2 = eos(rho, p)
+    cc = math.sqrt(max(c2, 0.0))
+    rate = (abs(u) + cc) * idx + (abs(w) + cc) * idz
+    finite = math.isfinite(rho) and math.isfinite(u) and math.isfinite(w)
+    code = 2.0 if rho <= 0.0 else (1.0 if not finite else (3.0 if rho >= rmax else
+                                                          (0.0 if math.isfinite(rate) else 1.0)))
+    return rate, code
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def scan_row(eos, U, kk, RB, CB, rowscan, p, rmax, idx, idz, nx):
+    """rowscan[kk] = (largest rate, its i, 0) of row kk, or (rate so far, i, code) of its first bad cell.
+
+    Two passes: rates and codes into RB, CB (branch-free, vectorised), then the row's maximum."""
+    u0, u1, u2 = U[0, kk], U[1, kk], U[2, kk]
+    for i in range(nx):
+        RB[i], CB[i] = scan_cell(eos, u0[i], u1[i], u2[i], p, rmax, idx, idz)
+    best, ib, code = 0.0, 0, 0.0
+    for i in range(nx):
+        if CB[i] != 0.0:
+            ib, code = i, CB[i]
+            break
+        if RB[i] > best:
+            best, ib = RB[i], i
+    rowscan[kk, 0], rowscan[kk, 1], rowscan[kk, 2] = best, ib, code
+
+
+@numba.njit(**_OPTS)
+def reduce_scan(rowscan):
+    """(rate, k, i, code) of the whole grid from the row scans: the first bad row, else the largest rate."""
+    best, kb, ib = 0.0, 0, 0
+    for k in range(rowscan.shape[0]):
+        if rowscan[k, 2] != 0.0:
+            return best, k, int(rowscan[k, 1]), int(rowscan[k, 2])
+        if rowscan[k, 0] > best:
+            best, kb, ib = rowscan[k, 0], k, int(rowscan[k, 1])
+    return best, kb, ib, 0
 
 
 @numba.njit(**_OPTS)
 def scan_state(eos, U, p, rmax, idx, idz):
     """(largest (|vx|+c)/dx + (|vz|+c)/dz, its k, i, bad code) straight from the state; codes as `Scheme.scan`."""
     nz, nx = U.shape[1], U.shape[2]
-    best = 0.0
-    kb = 0
-    ib = 0
+    rowscan = np.empty((nz, 3))
+    RB = np.empty(nx)
+    CB = np.empty(nx)
+    for k in range(nz):
+        scan_row(eos, U, k, RB, CB, rowscan, p, rmax, idx, idz, nx)
+        if rowscan[k, 2] != 0.0:
+            break
+    return reduce_scan(rowscan[:k + 1])
+
+
+@numba.njit(**_OPTS)
+def relax_state(relax, U, out, vz, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+    """out = U after a model's stiff relaxation over h (vz = ρvz/ρ relaxed at frozen ρ, ρ and ρvx kept):
+    one pass in, the model's own `relax`, one pass out (with `scan`, scanned as `stage_block` does).
+
+    out may be U (in place)."""
+    nz, nx = U.shape[1], U.shape[2]
     for k in range(nz):
         for i in range(nx):
-            rho = U[0, k, i]
-            if rho <= 0.0:
-                return best, k, i, 2
-            inv = 1.0 / rho
-            u = U[1, k, i] * inv
-            w = U[2, k, i] * inv
-            if not (math.isfinite(rho) and math.isfinite(u) and math.isfinite(w)):
-                return best, k, i, 1
-            if rho >= rmax:
-                return best, k, i, 3
-            _P, c2 = eos(rho, p)
-            cc = math.sqrt(max(c2, 0.0))
-            rate = (abs(u) + cc) * idx + (abs(w) + cc) * idz
-            if not math.isfinite(rate):
-                return best, k, i, 1
-            if rate > best:
-                best = rate
-                kb = k
-                ib = i
-    return best, kb, ib, 0
+            vz[k, i] = U[2, k, i] / U[0, k, i]
+    relax(U[0], vz, t, h, params)
+    RB = np.empty(nx)
+    CB = np.empty(nx)
+    for k in range(nz):
+        for i in range(nx):
+            out[0, k, i] = U[0, k, i]
+            out[1, k, i] = U[1, k, i]
+            out[2, k, i] = U[0, k, i] * vz[k, i]
+        if scan:
+            scan_row(eos, out, k, RB, CB, rowscan, p, rmax, idx, idz, nx)
 
 
-for _kernel in (fused_stage, fused_stage_rows, scan_state):
+for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state):
     tolerant_cache(_kernel)

@@ -79,6 +79,13 @@ class Scheme:
         self.idz = 1.0 / grid.dz
         self.forcing = None  # optional callable (t, U, out) adding a source (manufactured solutions)
         self.rhs_calls = 0
+        self._rowscan = np.zeros((grid.nz, 3))  # the fused scan of a step's output, row by row
+        self._scanned = None                    # (array, scan result) of the last fused scan, used once
+        self._relax_kernel = None               # the model's numba relaxation, for the one-pass kernel
+        relax = getattr(getattr(model, "decl", None), "relax", None)
+        if self.fused and getattr(model, "has_relax", False) and hasattr(relax, "py_func"):
+            from continuum.fv.jit import kernel_eos
+            self._relax_kernel = kernel_eos(relax)
 
     # ------------------------------------------------------------------ operators
     def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
@@ -102,8 +109,11 @@ class Scheme:
         return out
 
     def stage(self, U0: np.ndarray, Us: np.ndarray, out: np.ndarray, t: float, dt: float,
-              a: float, b: float, d: float, viscous: bool) -> np.ndarray:
-        """out = (a·U0 + b·(Us + dt·L(Us, t))) / d, one Runge–Kutta stage (out must not alias Us)."""
+              a: float, b: float, d: float, viscous: bool, scan: bool = False) -> np.ndarray:
+        """out = (a·U0 + b·(Us + dt·L(Us, t))) / d, one Runge–Kutta stage (out must not alias Us).
+
+        With `scan` (a step's last stage), the fused stage also scans out row by row while it is in
+        cache, and the next `scan(out)` returns that result instead of reading the grid again."""
         if not self.fused:
             if self._L is None:
                 self._L = np.empty_like(Us)
@@ -130,14 +140,34 @@ class Scheme:
             src[...] = 0.0
             self.forcing(t, Us, src)
         args = (self.k.eos, U0, Us, out, src, src is not self._no_src, float(a), float(b), float(d), float(dt),
-                g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic)
+                g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic, bool(scan),
+                self._rowscan)
         if self.threads > 1:
             import numba
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
             kf.fused_stage_rows(*args, min(self.threads, g.nz // 4 or 1))
         else:
             kf.fused_stage(*args)
+        self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None
         self.rhs_calls += 1
+        return out
+
+    def relax(self, U: np.ndarray, out: np.ndarray, t: float, h: float, scan: bool = False) -> np.ndarray:
+        """out = U after the model's stiff relaxation over [t, t+h] (out may be U); `scan` as in `stage`."""
+        m = self.model
+        if self.fused and self._relax_kernel is not None:
+            from continuum.fv import kernels_fused as kf
+            kf.relax_state(self._relax_kernel, U, out, self.w, float(t), float(h), m.relax_params, self.k.eos,
+                           bool(scan), self._rowscan, self.p, self.rmax, self.idx, self.idz)
+            self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None
+            return out
+        if out is not U:
+            out[...] = U
+        vx, vz = np.divide(out[1], out[0], out=self.u), np.divide(out[2], out[0], out=self.w)
+        m.relax(out[0], vx, vz, t, h)
+        np.multiply(out[0], vx, out=out[1])
+        np.multiply(out[0], vz, out=out[2])
+        self._scanned = None
         return out
 
     def end_step(self) -> None:
@@ -177,6 +207,10 @@ class Scheme:
             self._diff_rate = float(diff)
             return float(r), int(k), int(i), int(code)
         if self.fused:
+            done, self._scanned = self._scanned, None
+            if done is not None and done[0] is U:  # scanned by the stage (or relaxation) that made U
+                r, k, i, code = done[1]
+                return float(r), int(k), int(i), int(code)
             from continuum.fv.kernels_fused import scan_state
             r, k, i, code = scan_state(self.k.eos, U, self.p, self.rmax, self.idx, self.idz)
             return float(r), int(k), int(i), int(code)

@@ -107,14 +107,26 @@ def relax_factors(t, h, tau, gamma):
 
 @numba.njit(cache=True)
 def relax(rho, vz, t, h, params):
-    """Exact update of vz (2D, in place) over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ."""
+    """Exact update of vz (2D, in place) over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ.
+
+    The β branch is taken once, outside the cell loops (inside them it kept the loop scalar)."""
     a, gain = relax_factors(t, h, params[0], params[1])
     if a == 1.0 and gain == 0.0:
         return
     nz, nx = rho.shape
-    for k in range(nz):
-        for i in range(nx):
-            vz[k, i] = a * vz[k, i] + relaxation_velocity(rho[k, i], params) * gain
+    rc, beta = params[2], params[3]
+    if beta == 0.5:
+        for k in range(nz):
+            for i in range(nx):
+                vz[k, i] = a * vz[k, i] + np.sqrt(np.maximum(rc - rho[k, i], 0.0)) * gain
+    elif beta == 1.0:
+        for k in range(nz):
+            for i in range(nx):
+                vz[k, i] = a * vz[k, i] + np.maximum(rc - rho[k, i], 0.0) * gain
+    else:
+        for k in range(nz):
+            for i in range(nx):
+                vz[k, i] = a * vz[k, i] + np.maximum(rc - rho[k, i], 0.0) ** beta * gain
 
 
 def rest_acceleration(rho, values: dict, gamma: float):

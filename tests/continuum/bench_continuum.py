@@ -89,11 +89,58 @@ def _moving_state(m, grid, case):
 
 STAGE_VARIANTS = (("fused", "numba", 1), ("fused 2 cores", "numba", 2), ("operators (old path)", "numba-ops", 1),
                   ("numpy reference", "numpy", 1))
+BEFORE = "8ca5860"  # the last commit with the previous fused stage (scalar x-face loop) and step (separate scan)
+
+
+def previous_kernels():
+    """The fused-stage module as it was at BEFORE, loaded from git, so the old path runs beside the new one."""
+    import importlib.util
+    import subprocess
+    import tempfile
+    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:continuum/fv/kernels_fused.py"],
+                          capture_output=True, text=True, check=True).stdout
+    path = Path(tempfile.mkdtemp()) / "kernels_fused_before.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("kernels_fused_before", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def previous_stage(ko, sch, U0, Us, out, t, dt, a, b, d):
+    """One stage through the previous fused kernel (one core)."""
+    g, m = sch.grid, sch.model
+    ax, az = m.body_force(t)
+    ko.fused_stage(sch.k.eos, U0, Us, out, sch._no_src, False, a, b, d, dt, g.dx, g.dz, float(ax), float(az),
+                   sch.p, sch.rmax, m.nu, m.chi, sch.periodic)
+    return out
+
+
+def previous_step(ko, sch, U, t, dt):
+    """An explicit SSP-RK3 step + scan as the time loop did it before: three previous stages, numpy
+    relaxation glue (model B), a separate scan pass, a new output array."""
+    m = sch.model
+
+    def relax(V, tt, h):
+        vx, vz = V[1] / V[0], V[2] / V[0]
+        m.relax(V[0], vx, vz, tt, h)
+        V[1], V[2] = V[0] * vx, V[0] * vz
+        return V
+    if m.has_relax:
+        U = relax(U.copy(), t, 0.5 * dt)
+    U1, U2, out = np.empty_like(U), np.empty_like(U), np.empty_like(U)
+    previous_stage(ko, sch, U, U, U1, t, dt, 0.0, 1.0, 1.0)
+    previous_stage(ko, sch, U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0)
+    previous_stage(ko, sch, U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0)
+    if m.has_relax:
+        out = relax(out, t + 0.5 * dt, 0.5 * dt)
+    return ko.scan_state(sch.k.eos, out, sch.p, sch.rmax, sch.idx, sch.idz)
 
 
 def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
     """One SSP-RK3 stage (fluxes + viscous + RK combination), cell-stages/s, all variants interleaved."""
     rows = []
+    ko = previous_kernels()
     for n in sizes:
         m = get_model(model, case)
         grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
@@ -103,12 +150,16 @@ def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
         for label, backend, threads in STAGE_VARIANTS:
             sch = Scheme(m, grid, backend=backend, threads=threads)
             calls[label] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
+            if label == "fused":
+                calls["previous fused"] = (lambda sch=sch: previous_stage(ko, sch, U, U, out, 1.0, 1e-3, 0.75, 0.25,
+                                                                          1.0))
         best = {k: math.inf for k in calls}
         for _ in range(rounds):
             for k, f in calls.items():
                 best[k] = min(best[k], _tmin(f, reps if "numpy" not in k else max(5, reps // 10)))
         sp = {k: n * n / t for k, t in best.items()}
         rows.append({"model": model, "n": n, "cell_stages_per_s": sp,
+                     "fused_over_previous": sp["fused"] / sp["previous fused"],
                      "fused_over_old": sp["fused"] / sp["operators (old path)"],
                      "fused_over_numpy": sp["fused"] / sp["numpy reference"],
                      "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
@@ -116,8 +167,10 @@ def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
 
 
 def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=30):
-    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved."""
+    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved:
+    SSP-RK3 (new, on 1 and 2 cores; the previous fused step; the operator path) and SSP-RK2 (new)."""
     rows = []
+    ko = previous_kernels()
     for n in sizes:
         m = get_model(model, case)
         grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
@@ -128,12 +181,20 @@ def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=30):
             st = make_integrator("explicit", sch)
             dt = 0.5 * st.dt_allowed(sch.scan(U)[0])
             calls[label] = (lambda sch=sch, st=st, dt=dt: sch.scan(st.step(U, 1.0, dt)))
+            if label == "fused":
+                calls["previous fused step"] = (lambda sch=sch, dt=dt: previous_step(ko, sch, U, 1.0, dt))
+                rk2 = make_integrator("explicit-rk2", sch)
+                calls["fused SSP-RK2"] = (lambda sch=sch, st=rk2, dt=dt: sch.scan(st.step(U, 1.0, dt)))
+                sch2 = Scheme(m, grid, backend=backend, threads=2)
+                rk2b = make_integrator("explicit-rk2", sch2)
+                calls["fused SSP-RK2, 2 cores"] = (lambda sch=sch2, st=rk2b, dt=dt: sch.scan(st.step(U, 1.0, dt)))
         best = {k: math.inf for k in calls}
         for _ in range(rounds):
             for k, f in calls.items():
                 best[k] = min(best[k], _tmin(f, reps))
         sp = {k: n * n / t for k, t in best.items()}
         rows.append({"model": model, "n": n, "cell_steps_per_s": sp,
+                     "fused_over_previous": sp["fused"] / sp["previous fused step"],
                      "fused_over_old": sp["fused"] / sp["operators (old path)"],
                      "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
     return rows
@@ -380,7 +441,8 @@ def print_side_by_side(res):
     for r in res["stages"]:
         sp = r["cell_stages_per_s"]
         print(f"  stage {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
-              + f" | fused/old {r['fused_over_old']:.2f}x, fused/numpy {r['fused_over_numpy']:.1f}x, "
+              + f" | fused/previous {r['fused_over_previous']:.2f}x, fused/old {r['fused_over_old']:.2f}x, "
+              f"fused/numpy {r['fused_over_numpy']:.1f}x, "
               f"2 cores/1 {r['two_cores_over_one']:.2f}x")
     for r in res["roofline"]:
         print(f"  roofline {r['model']} {r['n']}²: fused at {100 * r['fused_fraction_of_roofline']:.0f} % of "
@@ -388,7 +450,8 @@ def print_side_by_side(res):
     for r in res["steps"]:
         sp = r["cell_steps_per_s"]
         print(f"  explicit step {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
-              + f" | fused/old {r['fused_over_old']:.2f}x, 2 cores/1 {r['two_cores_over_one']:.2f}x")
+              + f" | fused/previous {r['fused_over_previous']:.2f}x, fused/old {r['fused_over_old']:.2f}x, "
+              f"2 cores/1 {r['two_cores_over_one']:.2f}x")
     for k, v in res["startup"].items():
         print(f"  start-up {k}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
 

@@ -125,3 +125,51 @@ def test_a_law_that_no_longer_exists_does_not_break_the_cache(tmp_path):
     (tmp_path / "law_c.py").write_text("def renamed(rho, p):\n    return p[0] * rho, p[0]\n")
     again = _probe(tmp_path, law="renamed")
     assert abs(again["c"]["new_law"] - 2.0 ** 0.5) < 1e-14
+
+
+def _moving(model, grid, rng):
+    rho = 0.3 + 0.4 * rng.random((grid.nz, grid.nx))
+    return np.stack([rho, rho * rng.normal(size=rho.shape), rho * rng.normal(size=rho.shape)])
+
+
+@pytest.mark.parametrize("model_name", ["A", "B"])
+@pytest.mark.parametrize("integrator", ["explicit", "explicit-rk2", "auto"])
+def test_a_step_scanned_in_its_last_pass_equals_the_operator_step(model_name, integrator):
+    """The fused step (the scan in its last stage or relaxation pass, the one-pass relaxation) gives the
+    operator path's new state to round-off and the same scan as a fresh one, on 1 and 2 threads."""
+    from granconv.case import load_case
+    from continuum.fv.integrators import make_integrator
+    from continuum.models import get_model
+    from tests.helpers.cli import EXAMPLES
+    model = get_model(model_name, load_case(EXAMPLES / "paper_reference.toml"))
+    grid = Grid(10.0, 10.0, 12, 9)
+    U = _moving(model, grid, np.random.default_rng(5))
+    ops = Scheme(model, grid, backend="numba-ops")
+    st = make_integrator(integrator, ops)
+    dt = 0.5 * st.dt_allowed(ops.scan(U)[0])
+    ref = st.step(U, 0.7, dt)
+    for threads in (1, 2):
+        fused = Scheme(model, grid, threads=threads)
+        new = make_integrator(integrator, fused).step(U, 0.7, dt)
+        assert np.max(np.abs(new - ref)) <= 1e-14 * np.max(np.abs(ref))
+        got = fused.scan(new)  # the step's own scan
+        assert got == fused.scan(new)  # a full scan of the same array
+        assert got[1:] == ops.scan(ref)[1:]
+
+
+def test_the_fused_scan_reports_the_first_bad_cell():
+    """A bad density in the output of the one-pass relaxation (model B; scanned row by row as the last stage
+    does) is found where the full scan finds it (the first in row order)."""
+    from granconv.case import load_case
+    from continuum.models import get_model
+    from tests.helpers.cli import EXAMPLES
+    model = get_model("B", load_case(EXAMPLES / "paper_reference.toml"))
+    grid = Grid(2.0, 1.0, 8, 6)
+    U = _moving(model, grid, np.random.default_rng(4))
+    sch = Scheme(model, grid)
+    for bad, first in (([(2, 3)], (2, 3)), ([(4, 1), (2, 6), (2, 7)], (2, 6))):
+        V = U.copy()
+        for k, i in bad:
+            V[0, k, i] = -5.0
+        out = sch.relax(V, np.empty_like(V), 0.3, 0.01, scan=True)
+        assert sch.scan(out)[1:] == first + (2,) == Scheme(model, grid, backend="numba-ops").scan(out)[1:]
