@@ -292,10 +292,7 @@ def sample_q(base: BaseState, q: float, v0=None, tol: float = 1e-7) -> QSample:
     """sigma_eff at q: the two largest multipliers by Krylov-Schur (`krylov.dominant`), warm-started from v0."""
     if REFERENCE:
         return _reference_sample(base, q, v0, tol)
-    d = dominant(lambda v: period_map(base, q, v), nvec(base.grid.nz), k=2, v0=v0, tol=tol)
-    if not d.converged:
-        raise SolverBlowUp(f"stability: Krylov-Schur did not converge for q = {q:g} ({d.matvecs} matvecs)")
-    return _sample(q, d.values[0], d.vectors[:, 0], d.matvecs)
+    return sample_many(base, [q], [v0], tol)[0]
 
 
 def sample_many(base: BaseState, qs, starts, tol: float = 1e-7) -> list:
@@ -307,10 +304,17 @@ def sample_many(base: BaseState, qs, starts, tol: float = 1e-7) -> list:
     if REFERENCE:
         return [_reference_sample(base, q, v0, tol) for q, v0 in zip(qs, starts)]
     ds = dominant_many(lambda V, idx: period_map(base, qs[idx], V), nvec(base.grid.nz), list(starts), k=2, tol=tol)
-    for q, d in zip(qs, ds):
-        if not d.converged:
-            raise SolverBlowUp(f"stability: Krylov-Schur did not converge for q = {q:g} ({d.matvecs} matvecs)")
-    return [_sample(q, d.values[0], d.vectors[:, 0], d.matvecs) for q, d in zip(qs, ds)]
+    # not converged in 400 matvecs (seen once, T = 30 at q = 0.354: the second and third multipliers
+    # of almost equal modulus): that q takes the reference route, which returns what ARPACK converged
+    return [_sample(q, d.values[0], d.vectors[:, 0], d.matvecs) if d.converged else _fallback(base, q, d, tol)
+            for q, d in zip(qs, ds)]
+
+
+def _fallback(base: BaseState, q: float, d, tol: float) -> QSample:
+    """The reference route from the unconverged Krylov-Schur vector; matvecs of both counted."""
+    r = _reference_sample(base, q, np.real(d.vectors[:, 0]) + np.imag(d.vectors[:, 0]), tol)
+    r.matvecs += d.matvecs
+    return r
 
 
 def _sample(q: float, mu, vec, matvecs: int) -> QSample:

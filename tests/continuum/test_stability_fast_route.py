@@ -111,3 +111,14 @@ def test_krylov_schur_survives_a_schur_form_lapack_cannot_reorder(stiff, monkeyp
     ref = mu[np.argsort(-np.abs(mu))][:2]
     d = dominant(lambda v: period_map(stiff, q, v), nvec(30), k=2, tol=1e-12, ncv=5, keep=3)
     assert calls["n"] >= fail and d.converged and np.allclose(np.abs(d.values), np.abs(ref), rtol=1e-9, atol=0)
+
+
+def test_a_solve_that_does_not_converge_takes_the_reference_route(monkeypatch):
+    import continuum.floquet.krylov as K
+
+    bs = base_state(SOFT, 60)
+    ref = M.sample_q(bs, 0.317)
+    real = K._solver
+    monkeypatch.setattr(K, "_solver", lambda n, k, v0, tol, ncv, keep, maxmv: real(n, k, v0, tol, ncv, keep, 3))
+    got = M.sample_q(bs, 0.317)      # three matvecs cannot converge: ARPACK finishes the job
+    assert got.matvecs > 6 and abs(got.sigma - ref.sigma) < 1e-7 and got.branch == ref.branch
