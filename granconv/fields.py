@@ -256,9 +256,8 @@ def _put(f: h5py.File, group: str, variables: dict, lead: dict | None = None, en
             for n, d in enumerate(vdims):
                 ds.dims[n].attach_scale(scales[d][0])
             ids = np.array([scales[d][1] for d in vdims], "int32")
-            if ids.size:
+            if ids.size:  # a data variable carries its dimension ids; _Netcdf4Dimid is the scales' own
                 ds.attrs["_Netcdf4Coordinates"] = ids
-                ds.attrs["_Netcdf4Dimid"] = np.int32(ids[0])
             if fill is not None:
                 ds.attrs["_FillValue"] = np.array([fill], data.dtype)
         for k, v in attrs.items():
