@@ -298,8 +298,9 @@ def fit_forward(fs, case: dict, model: str, free: tuple[str, ...], start: dict, 
     boots = _bootstrap(data, resid.keys, J, r, x, n_boot, seed)
     stderr_boot = {n: float(np.std(boots[:, i], ddof=1)) for i, n in enumerate(names)} if len(boots) > 1 else {}
     calls = resid.calls
+    problems = _problems(res, resid, values, stderr)  # the search's own, before the check's extra solves
     disagreement = jacobian_disagreement(resid, res.x, r, J, bounds[1])
-    problems = _problems(res, resid, values, stderr) + _jacobian_problem(names, disagreement)
+    problems += _jacobian_problem(names, disagreement)
     cost = float(r @ r)
     return MethodResult(
         method="forward", model=model, values=values, stderr=stderr, stderr_bootstrap=stderr_boot,
