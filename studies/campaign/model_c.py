@@ -25,6 +25,11 @@ def granconv(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "granconv", *args], capture_output=True, text=True)
 
 
+def append_log(path: Path, p: subprocess.CompletedProcess) -> None:
+    with open(path, "a") as log:
+        log.write(p.stdout + p.stderr)
+
+
 def solve_and_compare(case_dir: Path, max_cycles: int) -> str:
     """One bed: solve C on its cg grid, then compare every model solved there. One summary line."""
     case = load_case(case_dir / "case.toml")
@@ -33,12 +38,12 @@ def solve_and_compare(case_dir: Path, max_cycles: int) -> str:
     p = granconv("solve", "C", str(case_dir / "case.toml"), "--out", str(case_dir), "--nx", str(nx),
                  "--nz", str(nz), "--max-cycles", str(max_cycles), "--no-progress")
     (case_dir / "logs").mkdir(exist_ok=True)
-    (case_dir / "logs" / "solve_C.log").open("a").write(p.stdout + p.stderr)
+    append_log(case_dir / "logs" / "solve_C.log", p)
     if p.returncode != 0:
         return f"{case_dir.name}: solve C failed ({time.time() - t0:.0f} s): {p.stderr.strip().splitlines()[-1:]}"
     c = granconv("compare", str(case_dir))
-    (case_dir / "logs" / "compare.log").open("a").write(c.stdout + c.stderr)
-    last = (p.stdout + p.stderr).strip().splitlines()[-1:] 
+    append_log(case_dir / "logs" / "compare.log", c)
+    last = (p.stdout + p.stderr).strip().splitlines()[-1:]
     return f"{case_dir.name}: solved C on {nx}×{nz} in {time.time() - t0:.0f} s ({last}); compare exit {c.returncode}"
 
 
