@@ -41,30 +41,47 @@ def fig_sigma_q(d, out):
     plt.close(fig)
 
 
+def _adaptive_reference(d):
+    """{Γ: (interior maximum, its q)} of the adaptive q scans of the reference case (stability_adaptive.json)."""
+    rows = d.get("adaptive", {}).get("adaptive", {})
+    return {float(c["gamma"]): (float(c["interior_max"]), float(c["q_interior"]))
+            for k, c in rows.items() if k.startswith("reference @") and "error" not in c}
+
+
+def _fixed_grid_interior(c):
+    """Largest local maximum of σ_eff on the fixed grid at q ≥ 0.2 (NaN if none)."""
+    q, sg = c["q"], c["sigma"]
+    m = [sg[i] for i in range(1, len(q) - 1) if sg[i] > sg[i - 1] and sg[i] > sg[i + 1] and q[i] >= 0.2]
+    return max(m) if m else np.nan
+
+
 def fig_sigma_max(d, out):
     gm = {float(g): c for g, c in d.get("gmax", {}).items() if "error" not in c}
     if not gm:
         return
     g = np.array(sorted(gm))
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    def interior(c):
-        q, sg = c["q"], c["sigma"]
-        m = [sg[i] for i in range(1, len(q) - 1) if sg[i] > sg[i - 1] and sg[i] > sg[i + 1] and q[i] >= 0.2]
-        return max(m) if m else np.nan
+    fig, ax = plt.subplots(figsize=(7.4, 6.0))
     ax.plot(g, [gm[x]["sigma"][0] for x in g], "o-",
             label=r"$\sigma_{\rm eff}(q=0.02)$ ($\to0^-$ as $q\to0$: neutral mass mode)")
     ax.plot(g, [gm[x]["sigma"][1] for x in g], "s-", label=r"$\sigma_{\rm eff}(q=0.1)$")
-    ax.plot(g, [interior(gm[x]) for x in g], "^-", label=r"interior maximum of $\sigma_{\rm eff}(q)$ (at $q\approx0.4$)")
-    bad = [float(k) for k, c in d.get("gmax", {}).items() if "error" in c]
-    for b in bad:
+    ax.plot(g, [_fixed_grid_interior(gm[x]) for x in g], "^:", color="gray",
+            label=r"fixed 27-$q$ grid, best interior sample ($q\approx0.4$: steps over the tongue)")
+    ad = _adaptive_reference(d)
+    if ad:
+        ga = np.array(sorted(ad))
+        ax.plot(ga, [ad[x][0] for x in ga], "D-", color="tab:red", ms=5,
+                label=r"adaptive scan: interior maximum, harmonic tongue $\sqrt{T}\,q\approx1$ "
+                      rf"($q$ = {ad[ga[-1]][1]:.3f}–{ad[ga[0]][1]:.3f})")
+    for b in [float(k) for k, c in d.get("gmax", {}).items() if "error" in c]:
         ax.axvline(b, color="tab:red", ls=":", lw=1)
+        ax.text(b - 0.02, -0.002, "base state\nnot obtained", color="tab:red", fontsize=8, ha="right", va="top")
     ax.axhline(0, color="k", lw=0.8)
     ax.axvline(1.12, color="gray", ls="--", lw=1)
     ax.text(1.13, -0.004, r"paper $\Gamma_c=1.12$", color="gray", fontsize=9)
     ax.set_xlabel(r"$\Gamma = A\omega^2/g$")
     ax.set_ylabel(r"growth rate  [$\omega$]")
     ax.set_title(r"Floquet growth rates vs drive, $T=R=10$, lid at $H=10$ ($n_z\geq300$)")
-    ax.legend(fontsize=8.5, loc="lower left")
+    ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False)
     fig.tight_layout()
     fig.savefig(out / "stability_sigma_max.png")
     plt.close(fig)
@@ -162,6 +179,8 @@ def main():
     data, out = Path(a.data), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     d = json.loads((data / "stability_study.json").read_text())
+    if (data / "stability_adaptive.json").exists():
+        d["adaptive"] = json.loads((data / "stability_adaptive.json").read_text())
     for f in (fig_sigma_q, fig_sigma_max, fig_direct, fig_variants):
         f(d, out)
     fig_base(data, out)
