@@ -163,14 +163,113 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
         _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SX)
 
 
+ROW = 8  # the row kernel's windows are a multiple of 8 cells wide: whole vectors, no scalar tail
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g):
+    """win[l, k] = φ(cell (l0 + l, k0 + k) − particle), 0 at and past the cut-off; returns Σ win.
+
+    Lucy: one flat loop over the window (a square root per cell). Gaussian: separable,
+    exp(−Δx²/2w²)·exp(−Δz²/2w²) from one row and one column of factors (no exp per cell).
+    ox, oz: the window's cell-centre offsets, flat (SZ·SP,); g: (4, max(SZ, SP)) scratch.
+    """
+    SZ, SP = win.shape
+    ex = x0 + k0 * dx - xi
+    ez = z0 + l0 * dz - zi
+    c2 = c * c
+    s = 0.0
+    if kind == 0:
+        flat = win.reshape(SZ * SP)
+        invc = 1.0 / c
+        for j in range(SZ * SP):
+            ddx = ox[j] + ex
+            ddz = oz[j] + ez
+            r2 = ddx * ddx + ddz * ddz
+            q = math.sqrt(r2) * invc
+            omq = 1.0 - q
+            v = (1.0 + 3.0 * q) * omq * omq * omq
+            v = v if r2 < c2 else 0.0
+            flat[j] = v
+            s += v
+        return s
+    inv2w2 = 0.5 / (w * w)
+    for k in range(SP):
+        d = ox[k] + ex
+        g[0, k] = d * d
+        g[1, k] = math.exp(-d * d * inv2w2)
+    for l in range(SZ):
+        d = oz[l * SP] + ez
+        g[2, l] = d * d
+        g[3, l] = math.exp(-d * d * inv2w2)
+    for l in range(SZ):
+        z2 = g[2, l]
+        gz = g[3, l]
+        for k in range(SP):
+            v = g[1, k] * gz
+            v = v if g[0, k] + z2 < c2 else 0.0
+            win[l, k] = v
+            s += v
+    return s
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _deposit_rows(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, buf, i0, i1):
+    """`_deposit` for particles i0..i1, each through a window of win.shape = (SZ, SP) cells.
+
+    SP is the widest stencil rounded up to a multiple of ROW, so every accumulation row is
+    whole vectors (the cells past the cut-off get weight 0). A particle whose window leaves
+    the padded grid goes through `_deposit` (clipped stencil).
+    """
+    NZ = out.shape[1]
+    NX = out.shape[2]
+    SZ, SP = win.shape
+    dA = dx * dz
+    for i in range(i0, i1):
+        xi = px[i]
+        zi = pz[i]
+        k0 = int(math.ceil((xi - c - x0) / dx - 0.5))
+        l0 = int(math.ceil((zi - c - z0) / dz - 0.5))
+        if k0 < 0 or l0 < 0 or k0 + SP > NX or l0 + SZ > NZ:
+            _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
+            continue
+        s = _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+        if s <= 0.0:
+            continue
+        _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SP)
+
+
 @nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
-def _deposit_threads(px, pz, a, outs, x0, z0, dx, dz, c, w, kind, ox, oz, wins, bufs):
-    """`_deposit_window` with the particles split into outs.shape[0] equal parts, one grid each (prange)."""
+def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, ox, oz, wins, gs, bufs, fold):
+    """Frames X[f], Z[f], A[f] → out[f] (folded), the frames split into pads.shape[0] contiguous blocks.
+
+    Each block (one thread) owns its frames, its padded grid, its scratch and its slices of out:
+    no shared writes, no reduction. fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
+    """
+    nt = pads.shape[0]
+    F = X.shape[0]
+    n = X.shape[1]
+    nf = A.shape[2]
+    gpx, gpz, nx, nz = int(fold[0]), int(fold[1]), int(fold[2]), int(fold[3])
+    sx = fold[4:4 + nf]
+    sz = fold[4 + nf:4 + 2 * nf]
+    for t in nb.prange(nt):
+        for f in range(t * F // nt, (t + 1) * F // nt):
+            pads[t][:] = 0.0
+            _deposit_rows(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t],
+                          bufs[t], 0, n)
+            out[f][:] = 0.0
+            _fold(pads[t], out[f], gpx, gpz, sx, sz, nx, nz)
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
+def _deposit_threads(px, pz, a, outs, x0, z0, dx, dz, c, w, kind, ox, oz, wins, gs, bufs):
+    """`_deposit_rows` for one frame with the particles split into outs.shape[0] parts, one grid each (prange)."""
     nt = outs.shape[0]
     n = px.shape[0]
     for t in nb.prange(nt):
-        _deposit_window(px, pz, a, outs[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], bufs[t],
-                        t * n // nt, (t + 1) * n // nt)
+        _deposit_rows(px, pz, a, outs[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t], bufs[t],
+                      t * n // nt, (t + 1) * n // nt)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -226,13 +325,14 @@ def env_threads() -> int:
 class Depositor:
     """Deposits per-particle amounts onto a grid of the box with a fixed kernel and mirror walls.
 
-    `deposit(x, z, amounts)` returns (nf, nz, nx) fields Σ_i a_i φ̂(r − r_i), with
-    components ordered as `names` (used for the fold parities). `threads` > 1 splits the
-    particles over that many cores, one padded grid each (default: `env_threads()`).
-    `Depositor.window = False` selects the former clipped-stencil kernel (kept for the bench).
+    `deposit(x, z, amounts)` returns (nf, nz, nx) fields Σ_i a_i φ̂(r − r_i), with components
+    ordered as `names` (used for the fold parities); `deposit_frames` does (F, N) frames at once,
+    the frames split over `threads` cores (default `env_threads()`). `Depositor.route` selects the
+    kernel: "rows" (default: whole-vector rows, separable Gaussian), "window" (the former fixed
+    window, kept as the reference), "clipped" (the clipped stencil). All are the same exact deposit.
     """
 
-    window = True
+    route = "rows"
 
     def __init__(self, grid, kind: str, w: float, names: tuple[str, ...], threads: int | None = None):
         self.grid = grid
@@ -242,40 +342,52 @@ class Depositor:
         self.c = cutoff(kind, w)
         self.names = tuple(names)
         self.threads = env_threads() if threads is None else int(threads)
+        sz, sx = int(2 * self.c / grid.dz) + 1, int(2 * self.c / grid.dx) + 1  # widest stencil
+        sp = -(-sx // ROW) * ROW
         self.px = int(math.ceil(self.c / grid.dx)) + 1
         self.pz = int(math.ceil(self.c / grid.dz)) + 1
         if self.px > grid.nx or self.pz > grid.nz:
             raise ValueError("kernel cut-off wider than the grid")
+        if self.px + sp - sx <= grid.nx:  # room for the row kernel's zero-weight cells at the right wall
+            self.px += sp - sx
         self.x0 = -self.px * grid.dx
         self.z0 = -self.pz * grid.dz
         self.shape_padded = (len(names), grid.nz + 2 * self.pz, grid.nx + 2 * self.px)
         self.buf = np.zeros((2 * self.pz + 3, 2 * self.px + 3))
-        sz, sx = int(2 * self.c / grid.dz) + 1, int(2 * self.c / grid.dx) + 1  # widest stencil
         self.win = np.zeros((self.threads, sz, sx))
         self.bufs = np.zeros((self.threads,) + self.buf.shape)
         self.ox = np.tile((np.arange(sx) + 0.5) * grid.dx, sz)
         self.oz = np.repeat((np.arange(sz) + 0.5) * grid.dz, sx)
+        self.rwin = np.zeros((self.threads, sz, sp))
+        self.rg = np.zeros((self.threads, 4, max(sz, sp)))
+        self.rox = np.tile((np.arange(sp) + 0.5) * grid.dx, sz)
+        self.roz = np.repeat((np.arange(sz) + 0.5) * grid.dz, sp)
         self.sx = np.array([PARITY_X[n] for n in self.names], float)
         self.sz = np.array([PARITY_Z[n] for n in self.names], float)
 
     def new_padded(self) -> np.ndarray:
         return np.zeros(self.shape_padded)
 
+    def _args(self):
+        g = self.grid
+        return self.x0, self.z0, g.dx, g.dz, self.c, self.w, self.code
+
     def add(self, padded: np.ndarray, x: np.ndarray, z: np.ndarray, amounts: np.ndarray) -> None:
         """Accumulate onto a padded grid (fold later: folding is linear)."""
         x, z = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(z, np.float64)
         a = np.ascontiguousarray(amounts, np.float64)
-        g, c, w = self.grid, self.c, self.w
-        if not self.window:
-            _deposit(x, z, a, padded, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.buf)
+        args = self._args()
+        if self.route == "clipped":
+            _deposit(x, z, a, padded, *args, self.buf)
+        elif self.route == "window":
+            _deposit_window(x, z, a, padded, *args, self.ox, self.oz, self.win[0], self.buf, 0, x.shape[0])
         elif self.threads == 1:
-            _deposit_window(x, z, a, padded, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.ox, self.oz,
-                            self.win[0], self.buf, 0, x.shape[0])
+            _deposit_rows(x, z, a, padded, *args, self.rox, self.roz, self.rwin[0], self.rg[0], self.buf,
+                          0, x.shape[0])
         else:
             nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
             outs = np.zeros((self.threads,) + padded.shape)
-            _deposit_threads(x, z, a, outs, self.x0, self.z0, g.dx, g.dz, c, w, self.code, self.ox, self.oz,
-                             self.win, self.bufs)
+            _deposit_threads(x, z, a, outs, *args, self.rox, self.roz, self.rwin, self.rg, self.bufs)
             padded += outs.sum(axis=0)
 
     def fold(self, padded: np.ndarray) -> np.ndarray:
@@ -292,3 +404,21 @@ class Depositor:
             p.fill(0.0)
         self.add(p, x, z, amounts)
         return self.fold(p)
+
+    def deposit_frames(self, x, z, amounts) -> np.ndarray:
+        """(F, nf, nz, nx) fields of F frames: x, z (F, N), amounts (F, N, nf); frames split over the threads."""
+        x, z = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(z, np.float64)
+        a = np.ascontiguousarray(amounts, np.float64)
+        if self.route != "rows":
+            return np.stack([self.deposit(x[f], z[f], a[f]) for f in range(x.shape[0])])
+        nt = max(1, min(self.threads, x.shape[0]))
+        if nt > 1:
+            nb.set_num_threads(min(nt, nb.config.NUMBA_NUM_THREADS))
+        pads = getattr(self, "_pads", None)
+        if pads is None or pads.shape[0] < nt:
+            pads = self._pads = np.zeros((nt,) + self.shape_padded)
+        out = np.empty((x.shape[0], len(self.names), self.grid.nz, self.grid.nx))
+        fold = np.r_[self.px, self.pz, self.grid.nx, self.grid.nz, self.sx, self.sz].astype(float)
+        _deposit_frames(x, z, a, out, pads[:nt], *self._args(), self.rox, self.roz, self.rwin[:nt],
+                        self.rg[:nt], self.bufs[:nt], fold)
+        return out

@@ -2,8 +2,10 @@
 
 Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, 2018 grains, its 64 x 64
 continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the load:
-  * deposit: the fixed-window kernel (new) vs the clipped-stencil kernel (old) vs the new one on 2
-    threads vs the plain direct sum; density + mass flux (3 fields) and all six fields;
+  * deposit: the row kernel (new: whole-vector rows, separable Gaussian), per frame and F frames at a
+    time on 1 and 2 threads (frames split over the threads), vs the fixed-window kernel (old, the
+    previous default) vs the clipped stencil vs the plain direct sum; density + mass flux (3 fields)
+    and all six fields; and where a 3-field grain's time goes (weights, accumulation, their floors);
   * Moments.add: one fused numba pass (new) vs the numpy expression (old), bit-identical;
   * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
     LIGGGHTS' 6 significant digits (what ingest stores), CPU per frame and size;
@@ -13,6 +15,7 @@ continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the l
 CPU times (process_time, getrusage) are reported beside wall times: the machine is shared.
 """
 import json
+import math
 import os
 import platform
 import resource
@@ -21,10 +24,11 @@ import sys
 import time
 
 import h5py
+import numba as nb
 import numpy as np
 import pytest
 
-from coarse_grain.kernels import PARITY_X, PARITY_Z, Depositor
+from coarse_grain.kernels import PARITY_X, PARITY_Z, Depositor, _add_weights, _row_weights
 from coarse_grain.stats import Moments
 from dem_cases.ingest import FRAME_COMPRESSION
 from granconv.case import load_case, validate
@@ -78,55 +82,158 @@ def _interleaved(fns, n_items, repeats=7):
     return {k: n_items / cpu[k] for k in fns}, {k: n_items / wall[k] for k in fns}
 
 
-def _deposit_rates(W, H, d, n):
-    """New (fixed window) vs old (clipped stencil) kernel vs 2 threads vs the direct sum, one run."""
-    grid = Grid(W, H, 64, 64)
-    w = 2.0 * d
-    F = 20
-    rng = np.random.default_rng(0)
-    x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
+ROUTES = (  # (variant, route, frames at once, threads)
+    ("clipped", "clipped", False, 1), ("window_old", "window", False, 1), ("rows_new", "rows", False, 1),
+    ("rows_frames_1_thread", "rows", True, 1), ("rows_frames_2_threads", "rows", True, 2))
+
+
+def _route_fns(grid, w, x, z, a):
+    """One callable per (field set, route): F frames each, the route selected only inside the call."""
     fns = {}
+    F = x.shape[0]
     for label, kind, width, names in (("lucy_rho_massflux_3_fields", "lucy", w, NAMES[:3]),
                                       ("lucy_6_fields", "lucy", w, NAMES),
                                       ("gaussian_6_fields", "gaussian", w / 2, NAMES)):
         aa = np.ascontiguousarray(a[..., :len(names)])
-        for variant, window, threads in (("new", True, 1), ("old", False, 1), ("new_2_threads", True, 2)):
+        for variant, route, frames, threads in ROUTES:
             dep = Depositor(grid, kind, width, names, threads=threads)
-            Depositor.window = window
-            dep.deposit(x[0], z[0], aa[0])  # compile / load the cache
 
-            def run(dep=dep, aa=aa, window=window):
-                Depositor.window = window
+            def run(dep=dep, aa=aa, route=route, frames=frames):
+                Depositor.route = route
                 try:
-                    [dep.deposit(x[k], z[k], aa[k]) for k in range(F)]
+                    if frames:
+                        return dep.deposit_frames(x, z, aa)
+                    return np.stack([dep.deposit(x[k], z[k], aa[k]) for k in range(F)])
                 finally:
-                    Depositor.window = True
+                    Depositor.route = "rows"
+            run()  # compile / load the cache
             fns[f"{label}/{variant}"] = run
-        Depositor.window = True
+    return fns
+
+
+def _deposit_rates(W, H, d, n):
+    """Every route on the same 20 frames, repeats interleaved; CPU and wall rates, ratios, differences."""
+    w = 2.0 * d
+    grid = Grid(W, H, 64, 64)
+    F = 20
+    rng = np.random.default_rng(0)
+    x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
+    fns = _route_fns(grid, w, x, z, a)
+    diff = {}
+    for key, fn in fns.items():  # each route against the previous default (the fixed window), all frames
+        label, variant = key.split("/")
+        ref = fns[f"{label}/window_old"]()
+        diff.setdefault(label, {})[variant] = float(np.max(np.abs(fn() - ref)) / np.max(np.abs(ref)))
     cpu, wall = _interleaved(fns, n * F)
-    out = {"cpu": {}, "wall": {}}
+    out = {"cpu": {}, "wall": {}, "max_rel_difference_vs_window_old": diff}
     for key in fns:
         label, variant = key.split("/")
         out["cpu"].setdefault(label, {})[variant] = cpu[key]
         out["wall"].setdefault(label, {})[variant] = wall[key]
     for label, r in out["cpu"].items():
-        r["new_over_old"] = r["new"] / r["old"]
+        r["rows_new_over_window_old"] = r["rows_new"] / r["window_old"]
+        r["rows_frames_1_thread_over_window_old"] = r["rows_frames_1_thread"] / r["window_old"]
         wl = out["wall"][label]
-        wl["2_threads_over_1"] = wl["new_2_threads"] / wl["new"]
+        wl["2_threads_over_1_thread"] = wl["rows_frames_2_threads"] / wl["rows_frames_1_thread"]
+        wl["rows_frames_2_threads_over_window_old"] = wl["rows_frames_2_threads"] / wl["window_old"]
     m = 60  # the plain direct sum is slow: a subset, same geometry and kernel
     px, pz = [PARITY_X[q] for q in NAMES], [PARITY_Z[q] for q in NAMES]
     out["direct_sum_lucy_6_fields_cpu"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m],
                                                                         a[0, :m], px, pz), m, repeats=3)
-    out["new_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["new"] / out["direct_sum_lucy_6_fields_cpu"]
+    out["rows_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["rows_new"] / out["direct_sum_lucy_6_fields_cpu"]
     ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], px, pz)
-    diff = {}
-    for variant, window, threads in (("new", True, 1), ("old", False, 1), ("new_2_threads", True, 2)):
-        Depositor.window = window
-        fast = Depositor(grid, "lucy", w, NAMES, threads=threads).deposit(x[0, :m], z[0, :m], a[0, :m])
-        Depositor.window = True
-        diff[variant] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
-    out["max_rel_difference_vs_direct_sum"] = diff
+    out["max_rel_difference_vs_direct_sum"] = {}
+    for variant, route, frames, threads in ROUTES:
+        Depositor.route = route
+        try:
+            dep = Depositor(grid, "lucy", w, NAMES, threads=threads)
+            fast = dep.deposit_frames(x[:1, :m], z[:1, :m], a[:1, :m])[0] if frames else dep.deposit(x[0, :m], z[0, :m], a[0, :m])
+        finally:
+            Depositor.route = "rows"
+        out["max_rel_difference_vs_direct_sum"][variant] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
     return out
+
+
+@nb.njit(cache=False, nogil=True, fastmath=True)
+def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, ox, oz, win, g):
+    """The row kernel's weight evaluation alone (no accumulation) for every particle."""
+    s = 0.0
+    for i in range(px.shape[0]):
+        k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
+        l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
+        s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+    return s
+
+
+@nb.njit(cache=False, nogil=True, fastmath=True)
+def _scatter_only(px, pz, a, out, x0, z0, dx, dz, c, win):
+    """The row kernel's accumulation alone (fixed weights) for every particle."""
+    for i in range(px.shape[0]):
+        k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
+        l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
+        _add_weights(out, a, i, win, 1.0, dx * dz, l0, k0, win.shape[0], win.shape[1])
+
+
+@nb.njit(cache=False, nogil=True, fastmath=True)
+def _sqrt_floor(r2, reps):
+    """Σ sqrt over an L1-resident array, `reps` times: the square-root throughput alone."""
+    s = 0.0
+    for r in range(reps):
+        e = r * 1e-30
+        for j in range(r2.shape[0]):
+            s += math.sqrt(r2[j] + e)
+    return s
+
+
+@nb.njit(cache=False, nogil=True, fastmath=True)
+def _store_floor(out, win, reps):
+    """The accumulation of one window onto the same L1-resident rows, `reps` times."""
+    for r in range(reps):
+        af = 1.0 + r * 1e-9
+        for f in range(out.shape[0]):
+            for l in range(win.shape[0]):
+                row = out[f, l]
+                wr = win[l]
+                for k in range(win.shape[1]):
+                    row[k] += af * wr[k]
+
+
+def _cost_per_particle(W, H, d, n):
+    """Where a 3-field Lucy deposit's time goes per particle: weights, accumulation (grains in file order and
+    sorted by row), and the floors of each (square roots, L1-resident row updates). ns per particle, CPU."""
+    grid = Grid(W, H, 64, 64)
+    dep = Depositor(grid, "lucy", 2.0 * d, NAMES[:3], threads=1)
+    F = 20
+    rng = np.random.default_rng(0)
+    x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 3))
+    order = np.argsort(np.floor(z / grid.dz) * 2 * W + x, axis=1)
+    xs, zs = np.take_along_axis(x, order, 1), np.take_along_axis(z, order, 1)
+    win, g, pad = dep.rwin[0], dep.rg[0], dep.new_padded()
+    win[:] = 1.0 / win.size
+    SZ, SP = win.shape
+    r2 = rng.uniform(0, dep.c ** 2, SZ * SP)
+    small = np.zeros((3, SZ, SP))
+    args = (dep.x0, dep.z0, grid.dx, grid.dz, dep.c)
+    reps = 2000
+    fns = {"full_rows_kernel": lambda: dep.deposit_frames(x, z, a),
+           "weights_only": lambda: [_weights_only(x[k], z[k], *args, dep.w, 0, dep.rox, dep.roz, win, g) for k in range(F)],
+           "accumulation_only": lambda: [_scatter_only(x[k], z[k], a[k], pad, *args, win) for k in range(F)],
+           "accumulation_only_grains_sorted_by_row": lambda: [_scatter_only(xs[k], zs[k], a[k], pad, *args, win)
+                                                               for k in range(F)]}
+    for fn in fns.values():
+        fn()
+    _sqrt_floor(r2, 2), _store_floor(small, win, 2)
+    cpu, _ = _interleaved(fns, n * F)
+    floors, _ = _interleaved({"sqrt": lambda: _sqrt_floor(r2, reps), "store": lambda: _store_floor(small, win, reps)},
+                             reps)
+    ns = {k: 1e9 / v for k, v in cpu.items()}
+    sqrt_ns, row_ns = 1e9 / floors["sqrt"] / r2.size, 1e9 / floors["store"] / small.size
+    disc = math.pi * (dep.c / grid.dx) * (dep.c / grid.dz)
+    return {"ns_per_particle": ns, "window_cells": [SZ, SP], "cells_in_disc": disc,
+            "floor_ns_per_sqrt_L1": sqrt_ns, "floor_ns_per_cell_update_L1": row_ns,
+            "padded_grid_kib_3_fields": pad.nbytes / 1024,
+            "bound_ns_per_particle": SZ * SP * (sqrt_ns + 3 * row_ns),
+            "bound_particle_frames_per_s": 1e9 / (SZ * SP * (sqrt_ns + 3 * row_ns))}
 
 
 def _moments_rates():
@@ -278,20 +385,23 @@ def test_bench_cg(tmp_path):
     case, W, H, d, n, u_mm = _paper_geometry()
     load0 = os.getloadavg()
     dep = _deposit_rates(W, H, d, n)
+    r3 = dep["wall"]["lucy_rho_massflux_3_fields"]
     out = {
         "geometry": f"paper_reference box {W:.2f} x {H:.2f} (= {W / d:.1f} d), grid 64 x 64, {n} grains",
         "kernel": "lucy w = 2 d (cut-off 4 d, ~83 cells per grain); gaussian w = 1 d (cut-off 3 d)",
         "deposit_particle_frames_per_s": dep,
+        "cost_per_particle_lucy_3_fields": _cost_per_particle(W, H, d, n),
         "target_particle_frames_per_s_rho_massflux": TARGET,
-        "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["new"] >= TARGET),
-        "target_met_two_threads_wall": bool(dep["wall"]["lucy_rho_massflux_3_fields"]["new_2_threads"] >= TARGET),
+        "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["rows_frames_1_thread"] >= TARGET),
+        "target_met_two_threads_wall": bool(r3["rows_frames_2_threads"] >= TARGET),
+        "load_average_1_5_15_after_deposits": os.getloadavg(),
         "moments_add": _moments_rates(),
         "frame_reads": _frame_reads(tmp_path, n),
         "whole_cg_stage": _stage(tmp_path, case, W, H, d, n, u_mm),
         "startup_granconv_cg_8_frames": _startup(tmp_path, case, W, H, d, n, u_mm),
         "load_average_1_5_15_start": load0, "load_average_1_5_15_end": os.getloadavg(),
         "cpu": platform.processor() or platform.machine(),
-        "note": "one core; best of repeats, CPU time; the machine is shared, ratios vary less than rates",
+        "note": "best of interleaved repeats; CPU time for one core, wall time for 2 threads; the machine is shared",
     }
     path = ROOT / "docs" / "bench" / "cg.json"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -299,6 +409,7 @@ def test_bench_cg(tmp_path):
     print("\ncoarse-graining bench (load %.1f -> %.1f):" % (load0[0], os.getloadavg()[0]))
     print(json.dumps(out, indent=2, default=float))
     assert max(dep["max_rel_difference_vs_direct_sum"].values()) < 1e-12
+    assert max(v for r in dep["max_rel_difference_vs_window_old"].values() for v in r.values()) < 1e-13
     assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]
 
 
