@@ -39,6 +39,7 @@ PB_OUT = ("rho", "jx", "jz", "sigma_xx", "sigma_xz", "sigma_zz")
 PHASE_BLOCKS = 10  # at most this many blocks of consecutive cycles with their own phase means (bootstrap over cycles)
 BLOCK_CYCLES = 6  # (even: a period-2 alternation cancels within a block) batch-means check of the standard errors when there are >= 4 blocks
 WALL_TOL_RADII = 1.0  # a centre may sit up to one radius beyond a wall (overlap) before it is an error
+FRAME_BLOCK = 16  # frames read and deposited at once (split over GRANCONV_THREADS cores)
 CG_STAGE_VERSION = 1  # bump when the averaging changes the fields for the same particles and options
 
 
@@ -272,12 +273,67 @@ def run_cg(particles: str | Path, out: str | Path, *, kernel=None, width_d=None,
     return stage.run(force=force, progress=progress).outputs[0]
 
 
+def _deposited_frames(store, dep, vol, frames):
+    """Read a block of frames and deposit their six fields at once (`Depositor.deposit_frames`: the
+    frames split over GRANCONV_THREADS cores). Yields (frame, its (6, nz, nx) fields) in file order."""
+    frs = [store.frame(k) for k in frames]
+    xz = [_clip_to_box(store, k, fr.pos) for k, fr in zip(frames, frs)]
+    amounts = np.empty((len(frs), store.n, len(DEPOSIT)))
+    for a, fr in zip(amounts, frs):
+        vx, vz = fr.vel[:, 0], fr.vel[:, 2]
+        a[:, 0], a[:, 1], a[:, 2] = vol, vol * vx, vol * vz
+        a[:, 3], a[:, 4], a[:, 5] = vol * vx * vx, vol * vx * vz, vol * vz * vz
+    fields = dep.deposit_frames(np.stack([x for x, _ in xz]), np.stack([z for _, z in xz]), amounts)
+    return zip(frs, fields)
+
+
+class _Drift:
+    """Lagrangian drift: grains' displacement over one cycle at equal phase, deposited at the midpoint."""
+
+    def __init__(self, store, sched, grid, dep, vol):
+        self.store, self.dep, self.vol = store, dep, vol
+        self.starts = {a: b for a, b in sched.pairs}
+        self.ends = {b: a for a, b in sched.pairs}
+        self.pairs_per_cycle: dict[int, int] = {}
+        for a, _ in sched.pairs:
+            c = int(store.cycle[a])
+            self.pairs_per_cycle[c] = self.pairs_per_cycle.get(c, 0) + 1
+        self.cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.open: dict[int, list] = {}
+        self.moments = Moments((3, grid.nz, grid.nx))
+
+    def frame(self, k: int, fr) -> None:
+        store = self.store
+        if k in self.starts:
+            self.cache[k] = (fr.pos[:, [0, 2]].copy(), fr.ids.copy())
+        if k not in self.ends:
+            return
+        a = self.ends[k]
+        p0, id0 = self.cache.pop(a)
+        p1 = fr.pos[:, [0, 2]]
+        if not np.array_equal(id0, fr.ids):  # reorder the end frame onto the start frame's ids
+            order = np.argsort(fr.ids)
+            p1 = p1[order][np.searchsorted(fr.ids[order], id0)]
+        disp = (p1 - p0) / (2 * np.pi)
+        mid = 0.5 * (p0 + p1)
+        mx = np.clip(mid[:, 0], 0.0, store.width)
+        mz = np.clip(mid[:, 1], 0.0, store.height)
+        vol = self.vol
+        g = self.dep.deposit(mx, mz, np.stack([vol, vol * disp[:, 0], vol * disp[:, 1]], axis=1))
+        c0 = int(store.cycle[a])
+        slot = self.open.setdefault(c0, [np.zeros_like(g), 0])
+        slot[0] += g
+        slot[1] += 1
+        if slot[1] == self.pairs_per_cycle[c0]:
+            self.moments.add(slot[0] / slot[1])
+            del self.open[c0]
+
+
 def _stream(store, grid, o, w, sched, contacts, bar) -> Averages:
     from coarse_grain.kernels import Depositor  # numba: imported only when there is work to do
 
     dep = Depositor(grid, o.kernel, w, DEPOSIT)
-    cdep = Depositor(grid, o.kernel, w, CONTACT_NAMES) if contacts else None
-    ddep = Depositor(grid, o.kernel, w, ("m", "jx", "jz"))
+    cdep = Depositor(grid, o.kernel, w, CONTACT_NAMES, threads=1) if contacts else None
     vol = store.volumes / store.gap
     nq = len(Q_BASE) + (len(Q_CONTACT) if contacts else 0)
     n_cyc = len(sched.cycles)
@@ -286,63 +342,28 @@ def _stream(store, grid, o, w, sched, contacts, bar) -> Averages:
     per_block = -(-n_cyc // min(PHASE_BLOCKS, n_cyc))
     acc.track_phase_blocks({int(c): i // per_block for i, c in enumerate(sched.cycles)}, PHASE_BLOCKS,  # fixed memory
                            [names.index(n) for n in PB_NAMES[bool(contacts)]])
-    # drift: starts needed later → cached positions; per start cycle, running sums
-    starts = {a: b for a, b in sched.pairs}
-    ends = {b: a for a, b in sched.pairs}
-    pairs_per_cycle: dict[int, int] = {}
-    for a, _ in sched.pairs:
-        c = int(store.cycle[a])
-        pairs_per_cycle[c] = pairs_per_cycle.get(c, 0) + 1
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    drift_open: dict[int, list] = {}
-    drift = Moments((3, grid.nz, grid.nx))
+    drift = _Drift(store, sched, grid, Depositor(grid, o.kernel, w, ("m", "jx", "jz"), threads=1), vol)
     current = None
     bins = dict(zip(sched.frames.tolist(), sched.phase_bin.tolist()))
-    for k in sched.frames:
-        k = int(k)
-        bar.update(1)
-        fr = store.frame(k)
-        if fr.cycle != current:
-            if current is not None:
-                acc.end_cycle()
-            current = fr.cycle
-            acc.start_cycle(int(current))
-        x, z = _clip_to_box(store, k, fr.pos)
-        vx, vz = fr.vel[:, 0], fr.vel[:, 2]
-        amounts = np.stack([vol, vol * vx, vol * vz, vol * vx * vx, vol * vx * vz, vol * vz * vz], axis=1)
-        fields = dep.deposit(x, z, amounts)
-        cfield = None
-        if contacts:
-            ci, cf, cb = contacts.frame(k)
-            cx, cz, camt = contact_amounts(fr.pos, ci, cf, cb, store.gap)
-            cx = np.clip(cx, 0.0, store.width)
-            cz = np.clip(cz, 0.0, store.height)
-            cfield = cdep.deposit(cx, cz, camt)
-        acc.add(_frame_quantities(fields, cfield), bins[k])
-        # drift
-        if k in starts:
-            cache[k] = (fr.pos[:, [0, 2]].copy(), fr.ids.copy())
-        if k in ends:
-            a = ends[k]
-            p0, id0 = cache.pop(a)
-            p1 = fr.pos[:, [0, 2]]
-            if not np.array_equal(id0, fr.ids):  # reorder the end frame onto the start frame's ids
-                order = np.argsort(fr.ids)
-                p1 = p1[order][np.searchsorted(fr.ids[order], id0)]
-            disp = (p1 - p0) / (2 * np.pi)
-            mid = 0.5 * (p0 + p1)
-            mx = np.clip(mid[:, 0], 0.0, store.width)
-            mz = np.clip(mid[:, 1], 0.0, store.height)
-            g = ddep.deposit(mx, mz, np.stack([vol, vol * disp[:, 0], vol * disp[:, 1]], axis=1))
-            c0 = int(store.cycle[a])
-            slot = drift_open.setdefault(c0, [np.zeros_like(g), 0])
-            slot[0] += g
-            slot[1] += 1
-            if slot[1] == pairs_per_cycle[c0]:
-                drift.add(slot[0] / slot[1])
-                del drift_open[c0]
+    frames = [int(k) for k in sched.frames]
+    for b0 in range(0, len(frames), FRAME_BLOCK):
+        for fr, fields in _deposited_frames(store, dep, vol, frames[b0:b0 + FRAME_BLOCK]):
+            k = fr.index
+            bar.update(1)
+            if fr.cycle != current:
+                if current is not None:
+                    acc.end_cycle()
+                current = fr.cycle
+                acc.start_cycle(int(current))
+            cfield = None
+            if contacts:
+                ci, cf, cb = contacts.frame(k)
+                cx, cz, camt = contact_amounts(fr.pos, ci, cf, cb, store.gap)
+                cfield = cdep.deposit(np.clip(cx, 0.0, store.width), np.clip(cz, 0.0, store.height), camt)
+            acc.add(_frame_quantities(fields, cfield), bins[k])
+            drift.frame(k, fr)
     acc.end_cycle()
-    return Averages(acc, drift, contacts is not None)
+    return Averages(acc, drift.moments, contacts is not None)
 
 
 STRESS_UNITS = "solid fraction * (g/omega)^2 (stress / material density)"

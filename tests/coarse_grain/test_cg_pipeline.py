@@ -299,3 +299,18 @@ def test_block_stderr_ratio_flags_correlated_cycles(tmp_path, kind):
         r = float(f.attrs["stderr_block_ratio_vx"])
     lo, hi = {"independent": (0.6, 1.5), "alternating": (0.0, 0.5), "wandering": (2.0, np.inf)}[kind]
     assert lo < r < hi, (kind, r)
+
+
+def test_fields_do_not_depend_on_the_thread_count(tmp_path, monkeypatch):
+    """Frames are split over GRANCONV_THREADS cores, each frame deposited whole by one: same fields to the bit."""
+    from coarse_grain.pipeline import run_cg
+
+    p = tmp_path / "p.h5"
+    roll_particles(p, cycles=3, transient=0, Rb=10)
+    out = {}
+    for threads in ("1", "2"):
+        monkeypatch.setenv("GRANCONV_THREADS", threads)
+        out[threads] = run_cg(p, tmp_path / f"f{threads}.h5", progress=False, log=lambda m: None)
+    with h5py.File(out["1"]) as a, h5py.File(out["2"]) as b:
+        for name in ("cycle_mean/rho", "cycle_mean/vx", "cycle_mean/T_g", "phase/rho"):
+            assert np.array_equal(a[name][()], b[name][()], equal_nan=True), name
