@@ -57,7 +57,9 @@ def warm_deposits() -> list[str]:
     done = []
     for kind in ("lucy", "gaussian"):
         for names in (("m", "jx", "jz"), ("m", "jx", "jz", "kxx", "kxz", "kzz")):
-            Depositor(Grid(10.0, 10.0, 16, 16), kind, 1.0, names).deposit(x, z, np.ones((50, len(names))))
+            dep = Depositor(Grid(10.0, 10.0, 16, 16), kind, 1.0, names)
+            dep.deposit(x, z, np.ones((50, len(names))))
+            dep.deposit_frames(x[None], z[None], np.ones((1, 50, len(names))))  # the stage's route
             done.append(f"deposit {kind} {len(names)} fields")
     return done
 
