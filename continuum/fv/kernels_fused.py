@@ -302,6 +302,26 @@ def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p,
                 nu, chi, periodic, scan, rowscan)
 
 
+def prefer_openmp() -> str:
+    """Ask numba for its OpenMP thread pool, if the pool has not started yet; returns the layer in use or asked.
+
+    Why: with numba's default order (TBB first, when the tbb package is installed, as here) the two
+    bands of `fused_stage_rows` ran one after the other on ONE thread (measured with a cycle counter
+    per band: same thread id, the second band starting when the first ended; 2 threads / 1 thread
+    0.74–0.86×). OpenMP's static schedule runs band q on thread q, every stage, so each core keeps its
+    band in its own cache. A layer the user names (NUMBA_THREADING_LAYER) is kept."""
+    import os
+    from numba.np.ufunc import parallel
+    if parallel._is_initialized:
+        return numba.threading_layer()
+    if str(numba.config.THREADING_LAYER).lower() != "default":
+        return str(numba.config.THREADING_LAYER)
+    order = ["omp", "tbb", "workqueue"]
+    os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = " ".join(order)  # numba re-reads its config from the environment
+    numba.config.THREADING_LAYER_PRIORITY = order
+    return "omp"
+
+
 @numba.njit(parallel=True, **_OPTS)
 def fused_stage_rows(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
                      scan, rowscan, blocks):

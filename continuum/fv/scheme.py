@@ -81,6 +81,7 @@ class Scheme:
         self.rhs_calls = 0
         self._rowscan = np.zeros((grid.nz, 3))  # the fused scan of a step's output, row by row
         self._scanned = None                    # (array, scan result) of the last fused scan, used once
+        self._bands = None                      # row bands of the threaded fused stage (set on first use)
         self._relax_kernel = None               # the model's numba relaxation, for the one-pass kernel
         relax = getattr(getattr(model, "decl", None), "relax", None)
         if self.fused and getattr(model, "has_relax", False) and hasattr(relax, "py_func"):
@@ -144,8 +145,12 @@ class Scheme:
                 self._rowscan)
         if self.threads > 1:
             import numba
-            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-            kf.fused_stage_rows(*args, min(self.threads, g.nz // 4 or 1))
+            if self._bands is None:  # once: OpenMP's pool (see kf.prefer_openmp), the number of bands
+                kf.prefer_openmp()
+                self._bands = min(self.threads, numba.config.NUMBA_NUM_THREADS, g.nz // 4 or 1)
+            if numba.get_num_threads() != self._bands:
+                numba.set_num_threads(self._bands)
+            kf.fused_stage_rows(*args, self._bands)
         else:
             kf.fused_stage(*args)
         self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None

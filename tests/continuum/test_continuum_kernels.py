@@ -173,3 +173,29 @@ def test_the_fused_scan_reports_the_first_bad_cell():
             V[0, k, i] = -5.0
         out = sch.relax(V, np.empty_like(V), 0.3, 0.01, scan=True)
         assert sch.scan(out)[1:] == first + (2,) == Scheme(model, grid, backend="numba-ops").scan(out)[1:]
+
+
+@pytest.mark.xdist_group("fused_kernels")
+@pytest.mark.parametrize("periodic,nx,nz", [(False, 7, 9), (True, 16, 13)])
+def test_two_bands_equal_one_thread_bit_for_bit(periodic, nx, nz):
+    """The stage on two row bands (each recomputing its halo rows) is the one-thread stage bit for bit,
+    its scan too, including which bad cell is reported first when there are bad cells in both bands."""
+    model, _, _ = mms_case(chi=0.7)
+    grid = Grid(2.0, 1.0, nx, nz)
+    rng = np.random.default_rng(nx + nz)
+    Us = np.stack([1 + 0.3 * rng.random((nz, nx)), rng.normal(size=(nz, nx)), rng.normal(size=(nz, nx))])
+    U0 = Us + 0.1 * rng.normal(size=Us.shape)
+    one, two = Scheme(model, grid, periodic=periodic, threads=1), Scheme(model, grid, periodic=periodic, threads=2)
+    for bad in ([], [(nz - 2, 3)], [(nz - 1, 1), (1, nx - 1)]):
+        V = Us.copy()
+        for k, i in bad:
+            V[2, k, i] = 1e300  # the stage's output is not finite there
+        outs, scans = [], []
+        for sch in (one, two):
+            out = np.empty_like(V)
+            sch.stage(U0, V, out, 0.3, 0.01, 1.0, 2.0, 3.0, True, scan=True)
+            outs.append(out)
+            scans.append(sch.scan(out))
+        assert np.array_equal(outs[0], outs[1], equal_nan=True)
+        assert scans[0] == scans[1]
+        assert (scans[0][3] != 0) == bool(bad)
