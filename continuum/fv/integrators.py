@@ -42,14 +42,15 @@ class _Base:
             return U
         return self.s.relax(U, U if out is None else out, t, h, scan=scan)
 
-    def _runge_kutta(self, U, t, dt, viscous, scan=False):
-        """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified); `scan`: see Scheme.stage."""
+    def _runge_kutta(self, U, t, dt, viscous, scan=False, relax=None):
+        """SSP-RK3 (Shu–Osher) from U over dt; a new array (U is not modified); `scan`, `relax` (the relaxation
+        (t, h) applied to the result): see Scheme.stage (`relax_after`)."""
         s, U1, U2 = self.s, self._U1, self._U2
         out = np.empty_like(U)
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                 # U1 = U + dt L(U)
         s.stage(U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0, viscous)         # U2 = ¾U + ¼(U1 + dt L(U1))
         # (U + 2 U3*)/3, not U/3 + (2/3) U3*: fl(1/3) + fl(2/3) = 1 − 2⁻⁵⁴ would drift the mass systematically
-        s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous, scan=scan)
+        s.stage(U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0, viscous, scan=scan, relax_after=relax)
         s.end_step()
         return out
 
@@ -73,12 +74,12 @@ class Explicit(_Base):
         return adv, visc
 
     def step(self, U, t, dt):
-        """One step; the last pass over the new state (the last stage, or the relaxation) also scans it."""
+        """One step; the last stage also relaxes (if the model has a relaxation) and scans the new state."""
         relax = self.s.model.has_relax and dt != 0.0
         if relax:
             U = self._relax(U, t, 0.5 * dt, out=self._Ur)
-        U = self._runge_kutta(U, t, dt, viscous=True, scan=not relax)
-        return self._relax(U, t + 0.5 * dt, 0.5 * dt, scan=True)
+        return self._runge_kutta(U, t, dt, viscous=True, scan=True,
+                                 relax=(t + 0.5 * dt, 0.5 * dt) if relax else None)
 
 
 class ExplicitRK2(Explicit):
@@ -91,12 +92,13 @@ class ExplicitRK2(Explicit):
         adv, visc = super().limits(rate)
         return adv, visc * (VISC_STABLE_RK2 / VISC_STABLE)
 
-    def _runge_kutta(self, U, t, dt, viscous, scan=False):
+    def _runge_kutta(self, U, t, dt, viscous, scan=False, relax=None):
         """SSP-RK2 from U over dt; a new array."""
         s, U1 = self.s, self._U1
         out = np.empty_like(U)
         s.stage(U, U, U1, t, dt, 0.0, 1.0, 1.0, viscous)                  # U1 = U + dt L(U)
-        s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous, scan=scan)  # (U + U1 + dt L(U1)) / 2
+        s.stage(U, U1, out, t + dt, dt, 1.0, 1.0, 2.0, viscous, scan=scan,
+                relax_after=relax)  # (U + U1 + dt L(U1)) / 2, relaxed
         s.end_step()
         return out
 

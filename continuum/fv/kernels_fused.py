@@ -245,9 +245,10 @@ def _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, 
 
 @numba.njit(**_OPTS)
 def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic, scan, rowscan):
-    """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1); with `scan`, each
-    output row is scanned while in cache (`scan_row` into rowscan[k])."""
+                nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post):
+    """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1). Each output row, while in
+    cache: with `post`, the model's relaxation over [rt, rt + rh] (`_relax_row`); with `scan`, its scan
+    (`scan_row` into rowscan[k])."""
     nz, nx = Us.shape[1], Us.shape[2]
     idx, idz = 1.0 / dx, 1.0 / dz
     ix2, iz2, ixz = 1.0 / (dx * dx), 1.0 / (dz * dz), 0.25 / (dx * dz)
@@ -266,6 +267,8 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
     FZH = np.empty(3 * (nx + 2))  # and above it
     RB = np.empty(nx)  # the scan's rates and codes of one row
     CB = np.empty(nx)
+    RZ = np.empty((1, nx))  # the relaxation's ρ and vz of one row
+    VZ = np.empty((1, nx))
     # prologue: ring rows k_lo−1 … k_lo+1, the slopes of row k_lo, the z-face below it
     if k_lo == 0:
         for kk in (-1, 0, 1):
@@ -288,6 +291,8 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
         _x_faces(eos, R, V, W, C, kk, XR, XU, XW, FX, p, nx, periodic)
         _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, dt, idx, idz, ax, az,
                     nu, chi, ix2, iz2, ixz, nx)
+        if post:
+            _relax_row(relax, out, out, kk, RZ, VZ, rt, rh, rparams, nx)
         if scan:
             scan_row(eos, out, kk, RB, CB, rowscan, p, rmax, idx, idz, nx)
         s = 1 - s
@@ -296,10 +301,11 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
 
 @numba.njit(**_OPTS)
 def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
-                scan, rowscan):
-    """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d (and its scan, see `stage_block`)."""
+                scan, rowscan, relax, rt, rh, rparams, post):
+    """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d (then relaxed and scanned, see
+    `stage_block`)."""
     stage_block(eos, U0, Us, out, src, has_src, 0, Us.shape[1], a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic, scan, rowscan)
+                nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post)
 
 
 def prefer_openmp() -> str:
@@ -324,35 +330,77 @@ def prefer_openmp() -> str:
 
 @numba.njit(parallel=True, **_OPTS)
 def fused_stage_rows(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
-                     scan, rowscan, blocks):
+                     scan, rowscan, relax, rt, rh, rparams, post, blocks):
     """The same stage with the rows split into `blocks` bands run in parallel (prange)."""
     nz = Us.shape[1]
     for q in numba.prange(blocks):
         stage_block(eos, U0, Us, out, src, has_src, q * nz // blocks, (q + 1) * nz // blocks, a0, b, d, dt,
-                    dx, dz, ax, az, p, rmax, nu, chi, periodic, scan, rowscan)
+                    dx, dz, ax, az, p, rmax, nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post)
 
 
 @numba.njit(inline="always", fastmath=_FM)
-def scan_cell(eos, rho, m1, m2, p, rmax, idx, idz):
-    """(rate (|vx|+c)/dx + (|vz|+c)/dz, bad code) of one cell; codes as `Scheme.scan`, first failing test wins."""
+def cell_rate(eos, rho, m1, m2, p, idx, idz):
+    """(|vx|+c)/dx + (|vz|+c)/dz of one cell, and its vx, vz."""
     inv = 1.0 / rho
     u = m1 * inv
     w = m2 * inv
     _P, c2 = eos(rho, p)
     cc = math.sqrt(max(c2, 0.0))
-    rate = (abs(u) + cc) * idx + (abs(w) + cc) * idz
+    return (abs(u) + cc) * idx + (abs(w) + cc) * idz, u, w
+
+
+@numba.njit(inline="always", fastmath=_FM)
+def scan_cell(eos, rho, m1, m2, p, rmax, idx, idz):
+    """(rate, bad code) of one cell; codes as `Scheme.scan`, first failing test wins."""
+    rate, u, w = cell_rate(eos, rho, m1, m2, p, idx, idz)
     finite = math.isfinite(rho) and math.isfinite(u) and math.isfinite(w)
     code = 2.0 if rho <= 0.0 else (1.0 if not finite else (3.0 if rho >= rmax else
                                                           (0.0 if math.isfinite(rate) else 1.0)))
     return rate, code
 
 
+@numba.njit(error_model="numpy", boundscheck=False, fastmath=_FM)
+def row_rates(eos, u0, u1, u2, RB, p, rmax, idx, idz, nx):
+    """RB[i] = the rate of each cell of a row; returns how many cells are not plainly good (0 < ρ < rmax and a
+    finite rate, which implies finite vx, vz: such a cell has code 0).
+
+    A function of its own, NOT inlined: inlined into the kernels this loop stayed scalar (5.3–6.4 against
+    1.4–1.6 ns a cell, measured; LLVM vectorises it only when compiled alone)."""
+    nbad = 0
+    for i in range(nx):
+        rho = u0[i]
+        rate, _u, _w = cell_rate(eos, rho, u1[i], u2[i], p, idx, idz)
+        RB[i] = rate
+        nbad += 0 if (rho > 0.0) & (rho < rmax) & (rate < math.inf) else 1
+    return nbad
+
+
+@numba.njit(error_model="numpy", boundscheck=False, fastmath={"nnan", "ninf", "nsz", "reassoc", "contract"})
+def row_max(RB, nx):
+    """max(0, RB[:nx]) of finite rates (a max is exact in any order, so the reduction may be vectorised)."""
+    m = 0.0
+    for i in range(nx):
+        r = RB[i]
+        m = r if r > m else m
+    return m
+
+
 @numba.njit(inline="always", fastmath=_FM)
 def scan_row(eos, U, kk, RB, CB, rowscan, p, rmax, idx, idz, nx):
-    """rowscan[kk] = (largest rate, its i, 0) of row kk, or (rate so far, i, code) of its first bad cell.
+    """rowscan[kk] = (largest rate, its first i, 0) of row kk, or (rate so far, i, code) of its first bad cell.
 
-    Two passes: rates and codes into RB, CB (branch-free, vectorised), then the row's maximum."""
+    A row of plainly good cells (the rule) costs one vectorised pass for the rates, a max and a search for its
+    first index; a row with a suspect cell gets the cell-by-cell codes (the first failing test wins)."""
     u0, u1, u2 = U[0, kk], U[1, kk], U[2, kk]
+    if row_rates(eos, u0, u1, u2, RB, p, rmax, idx, idz, nx) == 0:
+        best = row_max(RB, nx)
+        ib = 0
+        for i in range(nx):
+            if RB[i] == best:
+                ib = i
+                break
+        rowscan[kk, 0], rowscan[kk, 1], rowscan[kk, 2] = best, ib, 0.0
+        return
     for i in range(nx):
         RB[i], CB[i] = scan_cell(eos, u0[i], u1[i], u2[i], p, rmax, idx, idz)
     best, ib, code = 0.0, 0, 0.0
@@ -391,26 +439,39 @@ def scan_state(eos, U, p, rmax, idx, idz):
     return reduce_scan(rowscan[:k + 1])
 
 
-@numba.njit(**_OPTS)
-def relax_state(relax, U, out, vz, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
-    """out = U after a model's stiff relaxation over h (vz = ρvz/ρ relaxed at frozen ρ, ρ and ρvx kept):
-    one pass in, the model's own `relax`, one pass out (with `scan`, scanned as `stage_block` does).
+@numba.njit(error_model="numpy", boundscheck=False, fastmath=_FM)
+def _relax_row(relax, S, out, kk, RZ, VZ, t, h, params, nx):
+    """out[:, kk] = S[:, kk] after the model's stiff relaxation over h (vz = ρvz/ρ relaxed at frozen ρ by the
+    model's own `relax`, on a (1, nx) row; ρ and ρvx kept); out may be S. Not inlined (see `row_rates`)."""
+    for i in range(nx):
+        RZ[0, i] = S[0, kk, i]
+        VZ[0, i] = S[2, kk, i] / S[0, kk, i]
+    relax(RZ, VZ, t, h, params)
+    for i in range(nx):
+        out[0, kk, i] = S[0, kk, i]
+        out[1, kk, i] = S[1, kk, i]
+        out[2, kk, i] = S[0, kk, i] * VZ[0, i]
 
-    out may be U (in place)."""
+
+@numba.njit(**_OPTS)
+def relax_state(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+    """out = U after a model's stiff relaxation over h, row by row in one pass (`_relax_row`; with `scan`,
+    each row scanned as `stage_block` does). out may be U (in place)."""
     nz, nx = U.shape[1], U.shape[2]
-    for k in range(nz):
-        for i in range(nx):
-            vz[k, i] = U[2, k, i] / U[0, k, i]
-    relax(U[0], vz, t, h, params)
+    RZ = np.empty((1, nx))
+    VZ = np.empty((1, nx))
     RB = np.empty(nx)
     CB = np.empty(nx)
     for k in range(nz):
-        for i in range(nx):
-            out[0, k, i] = U[0, k, i]
-            out[1, k, i] = U[1, k, i]
-            out[2, k, i] = U[0, k, i] * vz[k, i]
+        _relax_row(relax, U, out, k, RZ, VZ, t, h, params, nx)
         if scan:
             scan_row(eos, out, k, RB, CB, rowscan, p, rmax, idx, idz, nx)
+
+
+@numba.njit(cache=True)
+def no_relax(rho, vz, t, h, params):
+    """The relaxation argument of the stage for a model without one (`post` is then False: never called)."""
+    return
 
 
 for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state):

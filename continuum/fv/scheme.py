@@ -82,11 +82,17 @@ class Scheme:
         self._rowscan = np.zeros((grid.nz, 3))  # the fused scan of a step's output, row by row
         self._scanned = None                    # (array, scan result) of the last fused scan, used once
         self._bands = None                      # row bands of the threaded fused stage (set on first use)
-        self._relax_kernel = None               # the model's numba relaxation, for the one-pass kernel
+        self._relax_kernel = None               # the model's numba relaxation, for the one-pass kernels
         relax = getattr(getattr(model, "decl", None), "relax", None)
-        if self.fused and getattr(model, "has_relax", False) and hasattr(relax, "py_func"):
+        if self.fused:
             from continuum.fv.jit import kernel_eos
-            self._relax_kernel = kernel_eos(relax)
+            from continuum.fv import kernels_fused as kf
+            if getattr(model, "has_relax", False) and hasattr(relax, "py_func"):
+                self._relax_kernel = kernel_eos(relax)
+            # what the stage passes as its relaxation: the model's (always, so one compilation per model serves
+            # stages with and without it), or a no-op for a model without one
+            self._stage_relax = (self._relax_kernel or kernel_eos(kf.no_relax),
+                                 np.asarray(model.relax_params if self._relax_kernel else np.zeros(1), dtype=np.float64))
 
     # ------------------------------------------------------------------ operators
     def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
@@ -110,11 +116,17 @@ class Scheme:
         return out
 
     def stage(self, U0: np.ndarray, Us: np.ndarray, out: np.ndarray, t: float, dt: float,
-              a: float, b: float, d: float, viscous: bool, scan: bool = False) -> np.ndarray:
+              a: float, b: float, d: float, viscous: bool, scan: bool = False,
+              relax_after: tuple[float, float] | None = None) -> np.ndarray:
         """out = (a·U0 + b·(Us + dt·L(Us, t))) / d, one Runge–Kutta stage (out must not alias Us).
 
-        With `scan` (a step's last stage), the fused stage also scans out row by row while it is in
-        cache, and the next `scan(out)` returns that result instead of reading the grid again."""
+        `relax_after` = (t_r, h): then out = the model's relaxation over [t_r, t_r + h] of that (as `relax`),
+        done by the fused stage on each output row while it is in cache. With `scan` (a step's last stage),
+        the fused stage also scans out row by row, and the next `scan(out)` returns that result instead of
+        reading the grid again."""
+        if relax_after is not None and not (self.fused and self._relax_kernel is not None):
+            self.stage(U0, Us, out, t, dt, a, b, d, viscous)
+            return self.relax(out, out, relax_after[0], relax_after[1], scan=scan)
         if not self.fused:
             if self._L is None:
                 self._L = np.empty_like(Us)
@@ -140,9 +152,10 @@ class Scheme:
             src = self._L
             src[...] = 0.0
             self.forcing(t, Us, src)
+        rt, rh = (float(relax_after[0]), float(relax_after[1])) if relax_after is not None else (0.0, 0.0)
         args = (self.k.eos, U0, Us, out, src, src is not self._no_src, float(a), float(b), float(d), float(dt),
                 g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic, bool(scan),
-                self._rowscan)
+                self._rowscan, *self._stage_relax[:1], rt, rh, self._stage_relax[1], relax_after is not None)
         if self.threads > 1:
             import numba
             if self._bands is None:  # once: OpenMP's pool (see kf.prefer_openmp), the number of bands
@@ -162,7 +175,7 @@ class Scheme:
         m = self.model
         if self.fused and self._relax_kernel is not None:
             from continuum.fv import kernels_fused as kf
-            kf.relax_state(self._relax_kernel, U, out, self.w, float(t), float(h), m.relax_params, self.k.eos,
+            kf.relax_state(self._relax_kernel, U, out, float(t), float(h), m.relax_params, self.k.eos,
                            bool(scan), self._rowscan, self.p, self.rmax, self.idx, self.idz)
             self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None
             return out

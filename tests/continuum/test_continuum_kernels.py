@@ -199,3 +199,26 @@ def test_two_bands_equal_one_thread_bit_for_bit(periodic, nx, nz):
         assert np.array_equal(outs[0], outs[1], equal_nan=True)
         assert scans[0] == scans[1]
         assert (scans[0][3] != 0) == bool(bad)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_relaxation_folded_into_the_last_stage_is_bit_for_bit_the_separate_pass(threads):
+    """Model B: the last stage relaxing each output row in cache = the stage, then the relaxation pass, then
+    a scan (the route before the fold), bit for bit; the one-pass relaxation = the numpy-glue one to round-off."""
+    from granconv.case import load_case
+    from continuum.models import get_model
+    from tests.helpers.cli import EXAMPLES
+    model = get_model("B", load_case(EXAMPLES / "paper_reference.toml"))
+    grid = Grid(10.0, 10.0, 12, 11)
+    rng = np.random.default_rng(7)
+    U, Us = _moving(model, grid, rng), _moving(model, grid, rng)
+    fused, ops = Scheme(model, grid, threads=threads), Scheme(model, grid, backend="numba-ops")
+    a, b = fused.relax(U, np.empty_like(U), 0.4, 0.02), ops.relax(U, np.empty_like(U), 0.4, 0.02)
+    assert np.max(np.abs(a - b)) <= 1e-15 * np.max(np.abs(b)) and not np.array_equal(a, U)
+    folded = fused.stage(U, Us, np.empty_like(U), 0.4, 0.02, 1.0, 1.0, 2.0, True, scan=True, relax_after=(0.41, 0.01))
+    scan = fused.scan(folded)
+    apart = fused.stage(U, Us, np.empty_like(U), 0.4, 0.02, 1.0, 1.0, 2.0, True)
+    fused.relax(apart, apart, 0.41, 0.01)
+    assert not np.array_equal(folded, fused.stage(U, Us, np.empty_like(U), 0.4, 0.02, 1.0, 1.0, 2.0, True))
+    assert np.array_equal(folded, apart)
+    assert scan == fused.scan(apart)
