@@ -33,8 +33,10 @@ import hashlib
 import inspect
 
 import numba
+from numba.core import types
 from numba.core.caching import IndexDataCacheFile
 from numba.core.dispatcher import Dispatcher
+from numba.core.registry import CPUDispatcher
 
 _FOR_KERNELS: dict = {}
 
@@ -52,12 +54,27 @@ def law_uuid(py_func) -> str:
     return f"granconv:{py_func.__module__}.{py_func.__qualname__}:{digest}"
 
 
+class _TypedOnce(CPUDispatcher):
+    """A law's dispatcher whose numba type is built once: a kernel call types each argument, and building
+    `types.Dispatcher(law)` anew cost 4–6 µs per law argument per call (measured: a call with one law
+    argument 5.5 → 0.9 µs); the type is the same interned object either way."""
+
+    @property
+    def _numba_type_(self):
+        t = self.__dict__.get("_granconv_type")
+        if t is None:
+            t = self.__dict__["_granconv_type"] = types.Dispatcher(self)
+        return t
+
+
 def kernel_eos(eos):
     """The kernels' copy of a pressure law (a Python function or a numba dispatcher), keyed stably."""
     py_func = eos.py_func if isinstance(eos, Dispatcher) else eos
     jitted = _FOR_KERNELS.get(py_func)
     if jitted is None:
         jitted = numba.njit(error_model="numpy")(py_func)
+        if type(jitted) is CPUDispatcher:
+            jitted.__class__ = _TypedOnce
         uuid = law_uuid(py_func)
         jitted._MemoMixin__uuid = uuid  # numba 0.68 keeps the uuid here (lazily set, so still unset)
         _FOR_KERNELS[py_func] = jitted
