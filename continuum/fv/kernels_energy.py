@@ -235,11 +235,15 @@ def energy_rhs(eos, transport, cooling, wall_loss, cold, U, out, budget, Q, S, d
 
 
 @numba.njit(**_OPTS)
-def energy_scan(eos, transport, cooling, cold, U, p, rmax, idx, idz):
-    """(advective + cooling rate, diffusive rate, k, i, bad code) of a state; codes as `Scheme.scan`, 4: T ≤ 0.
+def energy_scan(eos, transport, cooling, cold, U, p, rmax, idx, idz, periodic, C):
+    """(advective + cooling rate, diffusive rate, the operator's diffusive rate, k, i, bad code) of a state;
+    codes as `Scheme.scan`, 4: T ≤ 0. C is (nz, nx) scratch.
 
     Advective: (|vx| + c)/dx + (|vz| + c)/dz plus the cooling rate D/(ρT) (keeps T positive under the
-    explicit sink); diffusive: 4(1/dx² + 1/dz²)·max((2μ + λ)/ρ, κ/ρ), the explicit viscous bound's rate."""
+    explicit sink); diffusive: 4(1/dx² + 1/dz²)·max((2μ + λ)/ρ, κ/ρ), the explicit viscous bound's rate
+    with the cell's own coefficients; the operator's: the same with the largest face coefficient
+    (the mean of the two cells', as `face_flux`; the cell's own at a wall) over the cell's ρ — the
+    Gershgorin bound of the discrete diffusion, larger where a dilute cell borders a hot dense one."""
     nz, nx = U.shape[1], U.shape[2]
     best = 0.0
     diff = 0.0
@@ -250,29 +254,53 @@ def energy_scan(eos, transport, cooling, cold, U, p, rmax, idx, idz):
         for i in range(nx):
             r = U[0, k, i]
             if r <= 0.0:
-                return best, diff, k, i, 2
+                return best, diff, diff, k, i, 2
             u = U[1, k, i] / r
             w = U[2, k, i] / r
             T = U[3, k, i] / r - 0.5 * (u * u + w * w) - cold(r, p)
             if not (math.isfinite(r) and math.isfinite(u) and math.isfinite(w) and math.isfinite(T)):
-                return best, diff, k, i, 1
+                return best, diff, diff, k, i, 1
             if r >= rmax:
-                return best, diff, k, i, 3
+                return best, diff, diff, k, i, 3
             if T <= 0.0:
-                return best, diff, k, i, 4
+                return best, diff, diff, k, i, 4
             _P, c2 = eos(r, T, p)
             cc = math.sqrt(max(c2, 0.0))
             rate = (abs(u) + cc) * idx + (abs(w) + cc) * idz + cooling(r, T, p) / (r * T)
             mu, lam, kap = transport(r, T, p)
-            dr = lap * max(2.0 * mu + lam, kap) / r
+            C[k, i] = max(2.0 * mu + lam, kap)
+            dr = lap * C[k, i] / r
             if not (math.isfinite(rate) and math.isfinite(dr)):
-                return best, diff, k, i, 1
+                return best, diff, diff, k, i, 1
             diff = max(diff, dr)
             if rate > best:
                 best = rate
                 kb = k
                 ib = i
-    return best, diff, kb, ib, 0
+    return best, diff, face_diffusion(U, C, lap, periodic, idx == 0.0), kb, ib, 0
+
+
+@numba.njit(**_OPTS)
+def face_diffusion(U, C, lap, periodic, column):
+    """max over cells of lap·(largest face coefficient)/ρ, C the cells' coefficients (a wall face has the
+    cell's own, a periodic x face wraps; a column, idx = 0, has no x faces)."""
+    nz, nx = C.shape
+    out = 0.0
+    for k in range(nz):
+        for i in range(nx):
+            c = C[k, i]
+            f = c
+            if k > 0:
+                f = max(f, 0.5 * (c + C[k - 1, i]))
+            if k < nz - 1:
+                f = max(f, 0.5 * (c + C[k + 1, i]))
+            if not column:
+                if i > 0 or periodic:
+                    f = max(f, 0.5 * (c + C[k, (i - 1) % nx]))
+                if i < nx - 1 or periodic:
+                    f = max(f, 0.5 * (c + C[k, (i + 1) % nx]))
+            out = max(out, lap * f / U[0, k, i])
+    return out
 
 
 @numba.njit(**_OPTS)
@@ -296,7 +324,7 @@ def temperature_floor(cold, U, t_min, p):
     return added, count
 
 
-for _kernel in (padded_primitives, limited_slopes, energy_rhs, energy_scan, temperature_floor):
+for _kernel in (padded_primitives, limited_slopes, energy_rhs, energy_scan, face_diffusion, temperature_floor):
     tolerant_cache(_kernel)
 
 
@@ -311,6 +339,7 @@ class EnergyKernels:
         self.cold = kernel_eos(model.cold_energy)
         self.Q = np.zeros((9, grid.nz + 2, grid.nx + 2))
         self.S = np.zeros((4, grid.nz + 2, grid.nx + 2))
+        self.C = np.zeros((grid.nz, grid.nx))
 
     def rhs(self, U, out, budget, dx, dz, ax, az, p, rmax, periodic):
         energy_rhs(self.eos, self.transport, self.cooling, self.wall_loss, self.cold, U, out, budget, self.Q, self.S,
@@ -319,5 +348,5 @@ class EnergyKernels:
     def floor(self, U, t_min, p):
         return temperature_floor(self.cold, U, t_min, p)
 
-    def scan(self, U, p, rmax, idx, idz):
-        return energy_scan(self.eos, self.transport, self.cooling, self.cold, U, p, rmax, idx, idz)
+    def scan(self, U, p, rmax, idx, idz, periodic):
+        return energy_scan(self.eos, self.transport, self.cooling, self.cold, U, p, rmax, idx, idz, periodic, self.C)

@@ -64,6 +64,7 @@ class Scheme:
             self.floor_cells = 0              # cell-stages raised to the temperature floor
             self.t_min = float(model.temperature_floor)
             self._diff_rate = 0.0
+            self._diff_face = 0.0
         # a 1D column (periodic, nx = 1) keeps the operator path: its dedicated column kernel is 7× faster
         # there than the row-sweeping fused stage (measured at nz = 1024: 44 against 297 µs per stage)
         self.fused = backend == "numba" and not (self.periodic and grid.nx == 1) and not self.has_energy
@@ -214,6 +215,11 @@ class Scheme:
         m = self.model
         return m.nu * (1.0 + m.chi) * 4.0 * (self.idx**2 + self.idz**2)
 
+    def operator_viscous_rate(self) -> float:
+        """The Gershgorin bound of the discrete diffusion of the last scanned state: `viscous_rate` with each
+        cell's largest face coefficient (state-dependent transport; the same as `viscous_rate` otherwise)."""
+        return self._diff_face if self.has_energy else self.viscous_rate()
+
     def velocities(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return U[1] / U[0], U[2] / U[0]
 
@@ -221,8 +227,8 @@ class Scheme:
     def scan(self, U: np.ndarray) -> tuple[float, int, int, int]:
         """(advective rate Σ(|v|+c)/h, k, i of its max, bad code) — see `BAD`."""
         if self.has_energy:
-            r, diff, k, i, code = self.ek.scan(U, self.p, self.rmax, self.idx, self.idz)
-            self._diff_rate = float(diff)
+            r, diff, face, k, i, code = self.ek.scan(U, self.p, self.rmax, self.idx, self.idz, self.periodic)
+            self._diff_rate, self._diff_face = float(diff), float(face)
             return float(r), int(k), int(i), int(code)
         if self.fused:
             done, self._scanned = self._scanned, None

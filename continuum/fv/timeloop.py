@@ -6,7 +6,12 @@ on each edge and stays constant inside a bin unless the limit tightens.
 Averages over the last `average_cycles` periods are trapezoid integrals in time
 (second order), per phase bin and per cycle. After every step the new state is
 checked: NaN/inf, ρ ≤ 0, ρ ≥ ρmax, and the Courant number the step actually had
-on the new state (> `cfl_hard` means the step was unstable) → SolverBlowUp.
+on the new state (> `cfl_hard` means the step was unstable) → SolverBlowUp. With step rejection
+(`max_halvings`, on by default for a model with an energy equation) such a step is first discarded and
+redone from the saved state as two half steps, recursively (the step-size control of adaptive ODE
+solvers on a failed step, Hairer, Nørsett & Wanner, Solving ODEs I, §II.4; the "retry with a smaller
+step on a positivity failure" of e.g. Zhang & Shu 2010 §3 remark); only when the halvings run out
+does it raise. Steps that pass are untouched, so a run that passed before is the same bit for bit.
 
 With a `judge` (continuum.fv.convergence) the loop runs whole periods up to the judge's cap and
 stops as soon as its criterion is met; an `accelerator` may replace the state at the end of a
@@ -47,7 +52,8 @@ class _Diagnostics:
         self.mass0 = scheme.mass(U)
         self.uni_scale = max(float(np.mean(np.abs(U[0]))), 1e-300)
         self.st = {"steps": 0, "dt_min": math.inf, "dt_max": 0.0, "visc_limited_steps": 0, "max_cfl": 0.0,
-                   "mass_drift_max": 0.0, "nonuniformity_max": 0.0}
+                   "mass_drift_max": 0.0, "nonuniformity_max": 0.0,
+                   "rejected_steps": 0, "face_diffusion_cut_steps": 0}
         self.rhs0 = scheme.rhs_calls
 
     def step(self, dt: float, cfl_now: float) -> None:
@@ -98,11 +104,31 @@ class _EnergyLedger:
         self.series["floor_cells"].append(int(self.scheme.floor_cells))
 
 
-def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_hard=1.0, want_integral=True):
+MAX_HALVINGS = 8  # step rejection: a bad step is redone as two half steps, at most this deep (dt/256)
+DIFF_HARD = 2.0  # a step is cut when the operator's diffusive number would exceed twice the stepper's planned one
+
+
+def _diffusion_cut(scheme, tau, n, visc, diag) -> int:
+    """The number of steps over tau, raised when the planned step would exceed DIFF_HARD × the stepper's
+    viscous bound (visc: its viscous dt limit) on the discrete operator's own diffusive rate (`Scheme.operator_viscous_rate`: face
+    coefficients over a dilute cell's ρ, which the per-cell rate misses); else n itself (no change)."""
+    cell, face = scheme.viscous_rate(), scheme.operator_viscous_rate()
+    if not face > cell > 0.0:
+        return n
+    bound = visc * cell   # the stepper's viscous number (2 for SSP-RK3, 1.5 for SSP-RK2)
+    if not (math.isfinite(bound) and (tau / n) * face > DIFF_HARD * bound):
+        return n
+    diag.st["face_diffusion_cut_steps"] += 1
+    return max(n, math.ceil(tau * face / bound - 1e-9))
+
+
+def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_hard=1.0, want_integral=True,
+               max_halvings=0):
     """Steps from t that land exactly on t_edge; returns (U, t_edge, rate, ∫U dt by the trapezoid rule)."""
     integral = np.zeros_like(scheme.averaged(U)) if want_integral else None
     while t < t_edge:
         tau = t_edge - t
+        visc = math.inf
         if dt_fixed is not None:
             dt_a = dt_fixed
         else:
@@ -111,29 +137,63 @@ def advance_to(scheme, stepper, U, t, t_edge, rate, diag, *, dt_fixed=None, cfl_
             if visc < adv:
                 diag.st["visc_limited_steps"] += 1
         n = max(1, math.ceil(tau / dt_a - 1e-9))
+        if dt_fixed is None:
+            n = _diffusion_cut(scheme, tau, n, visc, diag)
         dt = tau / n
-        Un = stepper.step(U, t, dt)
         tn = t_edge if n == 1 else t + dt
-        rate, k, i, code = scheme.scan(Un)
-        if code:
-            raise scheme.blow_up(tn, k, i, BAD[code] + f" (step dt = {dt:.3g})")
-        cfl_now = dt * rate
-        if cfl_now > cfl_hard:
-            raise scheme.blow_up(tn, k, i, f"CFL violated: Courant number {cfl_now:.3g} > {cfl_hard:g} "
-                                           f"after a step dt = {dt:.3g} (unstable growth)")
-        if want_integral:
-            integral += (0.5 * dt) * (scheme.averaged(U) + scheme.averaged(Un))
-        diag.step(dt, cfl_now)
-        U, t = Un, tn
+        U, rate = _step(scheme, stepper, U, t, dt, tn, diag, integral, cfl_hard, max_halvings)
+        t = tn
     return U, t, rate, integral
+
+
+def _attempt(scheme, stepper, U, t, dt, tn, cfl_hard):
+    """One step from (U, t) to tn: (new state, its rate, Courant number, None), or (…, the SolverBlowUp) when
+    the new state is bad or the Courant number the step had on it exceeds cfl_hard."""
+    Un = stepper.step(U, t, dt)
+    rate, k, i, code = scheme.scan(Un)
+    if code:
+        return Un, rate, math.nan, scheme.blow_up(tn, k, i, BAD[code] + f" (step dt = {dt:.3g})")
+    cfl_now = dt * rate
+    if cfl_now > cfl_hard:
+        return Un, rate, cfl_now, scheme.blow_up(tn, k, i, f"CFL violated: Courant number {cfl_now:.3g} > "
+                                                 f"{cfl_hard:g} after a step dt = {dt:.3g} (unstable growth)")
+    return Un, rate, cfl_now, None
+
+
+def _step(scheme, stepper, U, t, dt, tn, diag, integral, cfl_hard, halvings_left, depth=0):
+    """Advance U from t to tn = t + dt; returns (state, rate). Step rejection: a step whose new state is bad
+    is discarded, the energy budget of the scheme rolled back, and [t, tn] redone as two half steps from
+    the saved state (recursively, `halvings_left` deep); out of halvings, SolverBlowUp names the limit."""
+    saved = (scheme.budget.copy(), scheme.floor_cells) if scheme.has_energy else None
+    Un, rate, cfl_now, err = _attempt(scheme, stepper, U, t, dt, tn, cfl_hard)
+    if err is not None:
+        if halvings_left <= 0:
+            if depth == 0:
+                raise err
+            raise type(err)(f"{err}; still so after {depth} halvings of the step (step rejection exhausted)")
+        if saved is not None:
+            scheme.budget[:], scheme.floor_cells = saved
+        diag.st["rejected_steps"] += 1
+        tm = t + 0.5 * dt
+        U1, _ = _step(scheme, stepper, U, t, 0.5 * dt, tm, diag, integral, cfl_hard, halvings_left - 1, depth + 1)
+        return _step(scheme, stepper, U1, tm, tn - tm, tn, diag, integral, cfl_hard, halvings_left - 1, depth + 1)
+    if integral is not None:
+        integral += (0.5 * dt) * (scheme.averaged(U) + scheme.averaged(Un))
+    diag.step(dt, cfl_now)
+    return Un, rate
 
 
 def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles: int = 0,
               phase_bins: int = 16, dt_fixed: float | None = None, cfl_hard: float = 1.0,
-              t0: float = 0.0, progress: bool = False, callback=None, judge=None, accelerator=None) -> RunResult:
+              t0: float = 0.0, progress: bool = False, callback=None, judge=None, accelerator=None,
+              max_halvings: int | None = None) -> RunResult:
     """Advance U0 from t0 over `cycles` periods (2π each); average the last `average_cycles`.
 
-    With a `judge`, `cycles` is the cap: the run stops at the first period end the judge accepts."""
+    With a `judge`, `cycles` is the cap: the run stops at the first period end the judge accepts.
+    `max_halvings`: step rejection depth (`_step`); default MAX_HALVINGS for a model with an energy
+    equation on adaptive steps (its wave speeds follow the evolving T), 0 otherwise (a bad step raises)."""
+    if max_halvings is None:
+        max_halvings = MAX_HALVINGS if scheme.has_energy and dt_fixed is None else 0
     nph = int(phase_bins)
     n_edges = int(round(cycles * nph))
     if abs(n_edges - cycles * nph) > 1e-9:
@@ -157,7 +217,8 @@ def integrate(scheme, stepper, U0: np.ndarray, *, cycles: float, average_cycles:
     for e in range(n_edges):
         U, t, rate, integral = advance_to(scheme, stepper, U, t, t0 + (e + 1) * bw, rate, diag,
                                           dt_fixed=dt_fixed, cfl_hard=cfl_hard,
-                                          want_integral=judge is not None or e >= first_avg)
+                                          want_integral=judge is not None or e >= first_avg,
+                                          max_halvings=max_halvings)
         jb = e % nph
         kp = (jb + 1) % nph  # the edge reached is phase (jb + 1)·2π/N
         point = scheme.averaged(U) if judge is not None or e >= first_avg else None

@@ -1,17 +1,20 @@
 """Model C on the campaign's beds: solve at the grains' own values on each bed's cg grid, then compare.
 
     python studies/campaign/model_c.py runs/campaign/aspect runs/campaign/onset [--jobs 2] [--max-cycles 60]
+        [--beds gamma1- gamma2-]    (only the beds whose directory name contains one of these)
     granconv campaign runs/campaign/aspect runs/campaign/onset --out docs/results/campaign
 
 Model C has no fitted constants, so it needs no fit and reads nothing but the case; it is solved on the
 bed's own coarse-graining grid (cg.nx × cg.nz: the DEM's cells, no regridding, 3× cheaper than the
-continuum grid), converging to a periodic or stationary state or stopping at `--max-cycles`. Resumable:
+continuum grid; finer in z where the initial bed's hydrostatic scale height needs it, the nz the solver
+names in its refusal, as for the low-Γ beds), converging to a periodic or stationary state or stopping at `--max-cycles`. Resumable:
 the stages skip an up-to-date solution or comparison. A bed whose solve fails (the solver says where,
 when and which limit) is listed and left without a model-C comparison; the campaign reports it so.
 """
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 import time
@@ -30,15 +33,27 @@ def append_log(path: Path, p: subprocess.CompletedProcess) -> None:
         log.write(p.stdout + p.stderr)
 
 
+def solve_c(case_dir: Path, nx: int, nz: int, max_cycles: int) -> tuple[subprocess.CompletedProcess, int]:
+    """Solve C on nx × nz; if the solver refuses nz as too coarse for the scale height, on the nz it names
+    (at most 4 tries). Returns the last run and its nz; every run appended to logs/solve_C.log."""
+    (case_dir / "logs").mkdir(exist_ok=True)
+    for _ in range(4):
+        p = granconv("solve", "C", str(case_dir / "case.toml"), "--out", str(case_dir), "--nx", str(nx),
+                     "--nz", str(nz), "--max-cycles", str(max_cycles), "--no-progress")
+        append_log(case_dir / "logs" / "solve_C.log", p)
+        need = re.search(r"too coarse for the hydrostatic scale height .*allowed: nz >= (\d+)", p.stderr)
+        if p.returncode == 0 or need is None or int(need.group(1)) <= nz:
+            return p, nz
+        nz = int(need.group(1))
+    return p, nz
+
+
 def solve_and_compare(case_dir: Path, max_cycles: int) -> str:
     """One bed: solve C on its cg grid, then compare every model solved there. One summary line."""
     case = load_case(case_dir / "case.toml")
     nx, nz = case["derived"]["cg_nx"], case["derived"]["cg_nz"]
     t0 = time.time()
-    p = granconv("solve", "C", str(case_dir / "case.toml"), "--out", str(case_dir), "--nx", str(nx),
-                 "--nz", str(nz), "--max-cycles", str(max_cycles), "--no-progress")
-    (case_dir / "logs").mkdir(exist_ok=True)
-    append_log(case_dir / "logs" / "solve_C.log", p)
+    p, nz = solve_c(case_dir, nx, nz, max_cycles)
     if p.returncode != 0:
         return f"{case_dir.name}: solve C failed ({time.time() - t0:.0f} s): {p.stderr.strip().splitlines()[-1:]}"
     c = granconv("compare", str(case_dir))
@@ -52,8 +67,10 @@ def main(argv=None) -> int:
     ap.add_argument("runs", nargs="+", type=Path, help="sweep output directories (case directories below)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=60)
+    ap.add_argument("--beds", nargs="*", default=[], help="only beds whose directory name contains one of these")
     a = ap.parse_args(argv)
-    beds = [d for r in a.runs for d in sorted(r.iterdir()) if (d / "case.toml").is_file() and (d / "fields.h5").is_file()]
+    beds = [d for r in a.runs for d in sorted(r.iterdir()) if (d / "case.toml").is_file() and (d / "fields.h5").is_file()
+            and (not a.beds or any(b in d.name for b in a.beds))]
     with ThreadPoolExecutor(a.jobs) as pool:
         for line in pool.map(lambda d: solve_and_compare(d, a.max_cycles), beds):
             print(line, flush=True)
