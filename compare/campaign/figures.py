@@ -62,8 +62,8 @@ def quantity_panels(groups: list[dict], xkey: str, xlabel: str, out: Path, title
     return out
 
 
-def onset_figure(groups: list[dict], fit: dict, out: Path, title: str) -> Path:
-    """DEM circulation against Γ with the fitted threshold law, and models A and B beside it."""
+def onset_figure(groups: list[dict], fit: dict, models: dict, out: Path, title: str) -> Path:
+    """DEM circulation against Γ with the fitted threshold law, the models beside it with theirs."""
     from compare.campaign.onset import threshold_law
 
     fig, ax = plt.subplots(figsize=(5.2, 3.6), constrained_layout=True)
@@ -75,6 +75,12 @@ def onset_figure(groups: list[dict], fit: dict, out: Path, title: str) -> Path:
         g = np.linspace(min(fit["gammas"]), max(fit["gammas"]), 200)
         ax.plot(g, threshold_law(g, fit["s0"], fit["amplitude"], fit["gamma_c"], fit["beta"]), "k--", lw=0.8,
                 label=f"DEM fit Γc = {fit['gamma_c']:.2f} ± {fit.get('gamma_c_err', float('nan')):.2f}")
+    for src, mf in models.items():
+        if mf.get("status") == "ok" and "gamma_c" in mf:
+            g = np.linspace(min(mf["gammas"]), max(mf["gammas"]), 200)
+            ax.plot(g, threshold_law(g, mf["s0"], mf["amplitude"], mf["gamma_c"], mf["beta"]), ":", lw=0.9,
+                    color=STYLE[src].get("color", "0.4"),
+                    label=f"{src} fit Γc = {mf['gamma_c']:.2f} ± {mf.get('gamma_c_err', float('nan')):.2f}")
     ax.set_xlabel("Γ")
     ax.set_ylabel("circulation max|ψ|")
     ax.legend(fontsize=8, frameon=False)

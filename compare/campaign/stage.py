@@ -22,10 +22,10 @@ from granconv.stage import Inputs, Stage, Writer
 
 from compare.campaign.aggregate import aggregate
 from compare.campaign.collect import SOURCES, collect
-from compare.campaign.onset import fit_onset
+from compare.campaign.onset import fit_onset, fit_onset_measured
 from compare.campaign.verdicts import verdict_table
 
-CAMPAIGN_VERSION = 2
+CAMPAIGN_VERSION = 3
 MIN_ONSET_GAMMAS = 5
 
 
@@ -53,6 +53,18 @@ def onset_samples(records: list[dict], onset_groups: list[dict]) -> dict[float, 
     return out
 
 
+def model_onsets(onset_groups: list[dict], n_boot: int) -> dict[str, dict]:
+    """Each model's onset from its circulation against Γ (one solve per bed, the roll finder's error bar),
+    by the DEM's law and fit (`fit_onset_measured`); models with no value in the series are left out."""
+    out = {}
+    for src in SOURCES[1:]:
+        vals = {g["gamma"]: (g[src]["circulation"]["mean"], g[src]["circulation"]["err"]) for g in onset_groups
+                if g.get(src, {}).get("circulation", {}).get("mean") is not None}
+        if vals:
+            out[src] = fit_onset_measured(vals, n_boot=n_boot)
+    return out
+
+
 def cases_csv(records: list[dict]) -> str:
     rows = []
     for r in records:
@@ -71,7 +83,8 @@ def cases_csv(records: list[dict]) -> str:
     return buf.getvalue()
 
 
-def figures_png(aspect: list[dict], gamma_series: list[dict], onset: dict | None) -> dict[str, bytes]:
+def figures_png(aspect: list[dict], gamma_series: list[dict], onset: dict | None,
+                models: dict | None = None) -> dict[str, bytes]:
     """file name → PNG of every figure the series allow (drawn in memory; the stage writes them)."""
     from compare.campaign import figures
 
@@ -87,7 +100,7 @@ def figures_png(aspect: list[dict], gamma_series: list[dict], onset: dict | None
     if gamma_series:
         plan.append(("gamma.png", figures.quantity_panels, (gamma_series, "gamma", "Γ"),
                      f"bed aspect ratio {gamma_series[0]['aspect_ratio_bed']:.2f}: rolls against Γ"))
-        plan.append(("onset.png", figures.onset_figure, (gamma_series, onset or {}), "onset of convection"))
+        plan.append(("onset.png", figures.onset_figure, (gamma_series, onset or {}, models or {}), "onset of convection"))
     out = {}
     for name, draw, args, title in plan:
         buf = io.BytesIO()
@@ -137,11 +150,12 @@ class CampaignStage(Stage):
         aspect, gamma_series = split_axes(groups)
         samples = onset_samples(self.records, gamma_series)
         onset = fit_onset(samples, n_boot=self.n_boot) if len(samples) >= MIN_ONSET_GAMMAS else None
-        figs = figures_png(aspect, gamma_series, onset)
+        models = model_onsets(gamma_series, self.n_boot)
+        figs = figures_png(aspect, gamma_series, onset, models)
         summary = {"sweeps": [str(d) for d in self.sweep_dirs], "n_records": len(self.records),
                    "groups": groups, "aspect_series": [g["group"] for g in aspect],
-                   "gamma_series": [g["group"] for g in gamma_series], "onset": onset,
-                   "verdicts": verdict_table(aspect, gamma_series, onset), "figures": list(figs)}
+                   "gamma_series": [g["group"] for g in gamma_series], "onset": onset, "onset_models": models,
+                   "verdicts": verdict_table(aspect, gamma_series, onset, models), "figures": list(figs)}
         return summary, figs
 
     def _write(self, result, out: Writer) -> None:

@@ -107,18 +107,28 @@ def experiment_claim(groups: list[dict]) -> dict:
     return row
 
 
-def onset_claim(onset: dict | None) -> dict:
-    """Model A's supercritical onset at Γc = 1.12 (paper, T = R = 10) against the DEM's measured onset."""
+def onset_claim(onset: dict | None, models: dict | None = None) -> dict:
+    """Model A's supercritical onset at Γc = 1.12 (paper, T = R = 10) against the DEM's measured onset,
+    and each solved model's onset by the same law and fit (`onset_models`)."""
     row = {"claim": "convection sets in at Γc = 1.12 (model A, paper parameters)",
-           "measure": "DEM onset Γc from S = S0 + A(Γ − Γc)^β, bootstrap over seeds"}
-    if not onset or onset.get("status") != "ok":
-        row["dem"] = {"reading": (onset or {}).get("status", "no onset sweep")}
-    else:
-        reading = (f"sharp onset at Γc = {onset['gamma_c']:.2f} ± {onset.get('gamma_c_err', math.nan):.2f}"
-                   if onset["sharp_onset"] else "no evidence of a sharp onset (smooth law as good, ΔAIC ≤ 2)")
-        row["dem"] = {"value": onset.get("gamma_c"), "err": onset.get("gamma_c_err"), "beta": onset.get("beta"),
-                      "beta_err": onset.get("beta_err"), "reading": reading}
+           "measure": "onset Γc from S = S0 + A(Γ − Γc)^β; bootstrap over seeds (DEM), over the solutions' "
+                      "error bars (models)"}
+    row["dem"] = _onset_reading(onset, "no onset sweep")
+    for src, fit in (models or {}).items():
+        row[src] = _onset_reading(fit, "no onset sweep")
     return row
+
+
+def _onset_reading(onset: dict | None, missing: str) -> dict:
+    if not onset or onset.get("status") != "ok":
+        why = (onset or {}).get("status", missing)
+        if onset and "gammas" in onset:
+            why += f" ({onset['n_gamma']}: Γ = {', '.join(f'{g:g}' for g in onset['gammas'])})"
+        return {"reading": why}
+    reading = (f"sharp onset at Γc = {onset['gamma_c']:.2f} ± {onset.get('gamma_c_err', math.nan):.2f}"
+               if onset["sharp_onset"] else "no evidence of a sharp onset (smooth law as good, ΔAIC ≤ 2)")
+    return {"value": onset.get("gamma_c"), "err": onset.get("gamma_c_err"), "beta": onset.get("beta"),
+            "beta_err": onset.get("beta_err"), "reading": reading}
 
 
 PRIMARY = {"A": ("T", "R"), "B": ("c0_sq", "mu", "tau"), "C": ()}
@@ -183,7 +193,8 @@ def constants_claim(groups: list[dict]) -> dict:
     return row
 
 
-def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: dict | None) -> list[dict]:
+def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: dict | None,
+                  models: dict | None = None) -> list[dict]:
     rows = []
     everything = aspect_groups + [g for g in onset_groups if g not in aspect_groups]
     if len({round(g["aspect_ratio_bed"], 2) for g in aspect_groups}) >= 2:
@@ -191,7 +202,7 @@ def verdict_table(aspect_groups: list[dict], onset_groups: list[dict], onset: di
                  with_not_judged(wide_box_claim(aspect_groups), aspect_groups)]
     rows.append(with_not_judged(sense_claim(everything), everything))
     rows.append(with_not_judged(experiment_claim(everything), everything))
-    rows.append(with_not_judged(onset_claim(onset), onset_groups or everything))
+    rows.append(with_not_judged(onset_claim(onset, models), onset_groups or everything))
     if any(g.get("fits") for g in everything):
         rows.append(constants_claim(everything))
     return rows

@@ -7,7 +7,7 @@ import pytest
 
 from compare.campaign.aggregate import mean_and_error
 from compare.campaign.cli import run_campaign
-from compare.campaign.onset import fit_onset
+from compare.campaign.onset import fit_onset, fit_onset_measured
 
 CASE = """name = "{name}"
 [drive]
@@ -58,6 +58,19 @@ def test_onset_fit_recovers_a_threshold_and_refuses_a_smooth_law():
     assert abs(r["beta"] - 0.5) < 3 * r["beta_err"] + 0.05
     smooth = {x: list(0.05 + 0.3 * x + 0.05 * rng.standard_normal(3)) for x in g}
     assert not fit_onset(smooth, n_boot=50)["sharp_onset"]
+
+
+def test_onset_of_a_model_solved_once_per_bed_uses_its_error_bars():
+    rng = np.random.default_rng(5)
+    g = np.arange(1.0, 3.01, 0.25)
+    err = 0.03
+    sharp = {x: (0.05 + 2 * max(x - 1.9, 0.0) ** 0.5 + err * rng.standard_normal(), err) for x in g}
+    r = fit_onset_measured(sharp, n_boot=60)
+    assert r["sharp_onset"] and abs(r["gamma_c"] - 1.9) < 3 * r["gamma_c_err"] + 0.05 and r["gamma_c_err"] > 0
+    smooth = {x: (0.05 + 0.3 * x + err * rng.standard_normal(), err) for x in g}
+    assert not fit_onset_measured(smooth, n_boot=50)["sharp_onset"]
+    few = fit_onset_measured({x: sharp[x] for x in g[-4:]})
+    assert few["status"] == "too few Γ values" and few["gammas"] == [float(x) for x in g[-4:]]
 
 
 def test_campaign_groups_seeds_and_answers_the_claims(tmp_path):
