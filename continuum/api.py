@@ -246,6 +246,7 @@ def solve_case(case: dict, model: str, *, overrides: dict | None = None, nx=None
     stats["horizontally_uniform"] = bool(stats["nonuniformity_max"] < UNIFORM_TOL)
     stats["mass_drift"] = stats["mass_drift_max"]
     stats["circulation"] = float(np.max(np.abs(cm["psi"])))
+    stats["imex_steps"] = int(getattr(run_stepper, "imex_steps", 0))  # auto: the steps the viscous limit made IMEX
     stats["convergence"] = conv
     params = {**m.describe(), "integrator": stepper.name, "backend": scheme.backend, "nx": grid.nx, "nz": grid.nz,
               "width": grid.width, "height": grid.height, "cycles": res.periods,

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cap on the periods of a converging run (default: continuum.max_cycles)")
     p.add_argument("--accelerator", choices=["none", "anderson"],
                    help="periodic-orbit accelerator (default: continuum.accelerator)")
-    p.add_argument("--integrator", choices=["auto", "explicit", "explicit-rk2", "imex"], help="time stepper (default: continuum.integrator)")
+    p.add_argument("--integrator", choices=["auto", "auto-rk2", "explicit", "explicit-rk2", "imex"], help="time stepper (default: continuum.integrator)")
     p.add_argument("--fit", metavar="FIT.json",
                    help="take the model's parameters from a `granconv fit` result (its best estimate); "
                         "an unusable fit (not converged, flagged) falls back to the case values with a warning")

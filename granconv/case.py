@@ -86,8 +86,9 @@ SOLVER_SETTINGS: dict[str, dict[str, Field]] = {
         "cycles": integer(20, 1, 1_000_000, "periods integrated (converge = off); otherwise the fewest periods before a criterion may end the run"),
         "average_cycles": integer(5, 1, 1_000_000, "last periods used for the averages"),
         "phase_bins": integer(16, 1, 1024, "phase bins of the phase-resolved output"),
-        "integrator": choice("auto", "auto", "imex", "explicit", "explicit-rk2",
-                             doc="time stepper (auto: explicit SSP-RK3, IMEX only where the viscous limit binds)"),
+        "integrator": choice("auto", "auto", "imex", "explicit", "explicit-rk2", "auto-rk2",
+                             doc="time stepper (auto: explicit SSP-RK3, IMEX only where the viscous limit binds; "
+                                 "auto-rk2: the same with SSP-RK2 explicit steps)"),
         "cfl": number(0.4, 0.0, 1.0, "Courant number of the adaptive step", lo_open=True),
         "x_boundary": choice("wall", "wall", "periodic", doc="side walls (no slip) or periodic in x (nx = 1: a 1D column)"),
         "perturbation": number(0.0, 0.0, 0.5, "relative amplitude of a smooth seeded initial density perturbation"),

@@ -9,7 +9,8 @@
   transform for χ = 0, sparse LU otherwise). Only the advective limit remains.
 
 - `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds
-  (always explicit for a model with an energy equation: its transport depends on the state).
+  (always explicit for a model with an energy equation: its transport depends on the state);
+  `AutoRK2` the same with SSP-RK2 explicit steps (and its viscous bound).
 
 A model with a stiff local source (`has_relax`) gets it as the outermost Strang
 substeps R(dt/2) ... R(dt/2) in both steppers (exact/implicit update from the model).
@@ -148,10 +149,11 @@ class Auto(_Base):
     """
     name = "auto"
     stages = 3
+    explicit_cls, visc_bound = Explicit, VISC_STABLE
 
     def __init__(self, scheme, cfl: float = 0.4):
         super().__init__(scheme, cfl)
-        self.explicit = Explicit(scheme, cfl)
+        self.explicit = self.explicit_cls(scheme, cfl)
         self._imex = None
         self.imex_steps = 0
 
@@ -164,7 +166,7 @@ class Auto(_Base):
         if self.s.has_energy:
             return self.explicit.step(U, t, dt)
         vr = self.s.viscous_rate()
-        if vr == 0.0 or dt * vr <= VISC_STABLE:
+        if vr == 0.0 or dt * vr <= self.visc_bound:
             return self.explicit.step(U, t, dt)
         if self._imex is None:
             self._imex = IMEX(self.s, self.cfl)
@@ -172,7 +174,15 @@ class Auto(_Base):
         return self._imex.step(U, t, dt)
 
 
-INTEGRATORS = {"auto": Auto, "explicit": Explicit, "explicit-rk2": ExplicitRK2, "imex": IMEX}
+class AutoRK2(Auto):
+    """As `Auto`, with SSP-RK2 explicit steps (2 stages; its viscous bound 1.5); IMEX steps stay SSP-RK3.
+    Measured, not the default: on the model-B fit twin it moves the fitted μ by 9 % (docs/continuum.md)."""
+    name = "auto-rk2"
+    stages = 2
+    explicit_cls, visc_bound = ExplicitRK2, VISC_STABLE_RK2
+
+
+INTEGRATORS = {"auto": Auto, "explicit": Explicit, "explicit-rk2": ExplicitRK2, "imex": IMEX, "auto-rk2": AutoRK2}
 
 
 def make_integrator(name: str, scheme, cfl: float = 0.4):

@@ -272,7 +272,8 @@ def speed_accuracy(case):
 STUDY_GRID = 48
 STUDY_SCENES = [(model, gamma, R) for model in ("A", "B") for gamma in (1.2, 3.0) for R in (0.3, 10.0)]
 STUDY_SETTINGS = [("explicit", 0.2), ("explicit", 0.4), ("explicit", 0.8), ("explicit-rk2", 0.4),
-                  ("explicit-rk2", 0.8), ("imex", 0.2), ("imex", 0.4), ("imex", 0.8), ("auto", 0.4), ("auto", 0.8)]
+                  ("explicit-rk2", 0.8), ("imex", 0.2), ("imex", 0.4), ("imex", 0.8), ("auto", 0.4), ("auto", 0.8),
+                  ("auto-rk2", 0.4)]
 
 
 def _timed_solve(case, model, integrator, cfl, ov, n=STUDY_GRID, cycles=2):
@@ -284,7 +285,7 @@ def _timed_solve(case, model, integrator, cfl, ov, n=STUDY_GRID, cycles=2):
     except SolverBlowUp as e:
         return None, {"cpu_s": time.process_time() - c0, "failure": str(e)[:120]}
     return sol, {"cpu_s": time.process_time() - c0, "wall_s": sol.stats["wall_s"], "steps": sol.stats["steps"],
-                 "visc_limited_steps": sol.stats["visc_limited_steps"]}
+                 "visc_limited_steps": sol.stats["visc_limited_steps"], "imex_steps": sol.stats["imex_steps"]}
 
 
 def integrator_study(case, scenes=STUDY_SCENES, settings=STUDY_SETTINGS):
