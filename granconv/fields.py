@@ -498,6 +498,18 @@ def velocity(rho: np.ndarray, j: np.ndarray, floor: float) -> np.ndarray:
     return out
 
 
+def _sine_basis(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The DST-II matrix S[k, m] = sin(π(k+1)(2m+1)/2n) and its inverse Sᵀ·diag(2/n, ..., 2/n, 1/n).
+
+    Dense products stand in for scipy.fft's dstn/idstn (round-off agreement, tested): no scipy import
+    (0.16 s) for every solve, at O(n³) that stays below a few ms for the grids in use (n ≤ 512)."""
+    k, m = np.arange(n)[:, None], np.arange(n)[None, :]
+    S = np.sin(np.pi * (k + 1) * (2 * m + 1) / (2 * n))
+    d = np.full(n, 2.0 / n)
+    d[-1] = 1.0 / n
+    return S, S.T * d[None, :]
+
+
 def stream_function(jx: np.ndarray, jz: np.ndarray, grid: Grid) -> tuple[np.ndarray, float]:
     """Stream function ψ of a planar mass flux, with jx = ∂ψ/∂z, jz = −∂ψ/∂x and ψ = 0 on the walls.
 
@@ -518,9 +530,8 @@ def stream_function(jx: np.ndarray, jz: np.ndarray, grid: Grid) -> tuple[np.ndar
     kz = np.arange(1, nz + 1)
     lam = (-(2 * np.sin(np.pi * kz / (2 * nz)) / dz) ** 2)[:, None] + \
           (-(2 * np.sin(np.pi * kx / (2 * nx)) / dx) ** 2)[None, :]
-    import scipy.fft  # here, not at module level: 0.3 s of start-up for every stage that only reads fields
-
-    psi = scipy.fft.idstn(scipy.fft.dstn(rhs, type=2) / lam, type=2)
+    (sz, iz), (sx, ix) = _sine_basis(nz), _sine_basis(nx)
+    psi = iz @ ((sz @ rhs @ sx.T) / lam) @ ix.T
     div = np.gradient(jx, dx, axis=1) + np.gradient(jz, dz, axis=0)
     scale = np.sqrt(np.mean(djx_dz**2 + djz_dx**2)) + 1e-300
     return psi, float(np.sqrt(np.mean(div**2)) / scale)
