@@ -8,10 +8,13 @@ Averages over the last `average_cycles` periods are trapezoid integrals in time
 checked: NaN/inf, ρ ≤ 0, ρ ≥ ρmax, and the Courant number the step actually had
 on the new state (> `cfl_hard` means the step was unstable) → SolverBlowUp. With step rejection
 (`max_halvings`, on by default for a model with an energy equation) such a step is first discarded and
-redone from the saved state as two half steps, recursively (the step-size control of adaptive ODE
-solvers on a failed step, Hairer, Nørsett & Wanner, Solving ODEs I, §II.4; the "retry with a smaller
-step on a positivity failure" of e.g. Zhang & Shu 2010 §3 remark); only when the halvings run out
-does it raise. Steps that pass are untouched, so a run that passed before is the same bit for bit.
+redone from the saved state as two half steps, recursively (the rejected step of adaptive ODE
+solvers, Hairer, Nørsett & Wanner, Solving ODEs I, §II.4), the scheme's energy budget rolled back;
+only when the halvings run out does it raise. A step is also cut before it is taken when it would
+exceed DIFF_HARD × the stepper's viscous number on the discrete operator's own diffusive rate (the
+Gershgorin bound with face coefficients, `Scheme.operator_viscous_rate`), which the per-cell rate
+misses in a dilute cell beside a hot dense one (model C's gas under the lid). Steps neither rule
+touches are the same as before, so a run that passed before is the same bit for bit.
 
 With a `judge` (continuum.fv.convergence) the loop runs whole periods up to the judge's cap and
 stops as soon as its criterion is met; an `accelerator` may replace the state at the end of a
