@@ -240,11 +240,12 @@ def _deposit_rows(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, bu
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
-def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, ox, oz, wins, gs, bufs, fold):
+def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, rows, ox, oz, wins, gs, bufs, fold):
     """Frames X[f], Z[f], A[f] → out[f] (folded), the frames split into pads.shape[0] contiguous blocks.
 
     Each block (one thread) owns its frames, its padded grid, its scratch and its slices of out:
-    no shared writes, no reduction. fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
+    no shared writes, no reduction. rows: `_deposit_rows` (else `_deposit_window`, whose ox, oz,
+    wins are then passed); fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
     """
     nt = pads.shape[0]
     F = X.shape[0]
@@ -256,8 +257,11 @@ def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, ox, oz, wins
     for t in nb.prange(nt):
         for f in range(t * F // nt, (t + 1) * F // nt):
             pads[t][:] = 0.0
-            _deposit_rows(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t],
-                          bufs[t], 0, n)
+            if rows:
+                _deposit_rows(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t],
+                              bufs[t], 0, n)
+            else:
+                _deposit_window(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], bufs[t], 0, n)
             out[f][:] = 0.0
             _fold(pads[t], out[f], gpx, gpz, sx, sz, nx, nz)
 
@@ -328,11 +332,12 @@ class Depositor:
     `deposit(x, z, amounts)` returns (nf, nz, nx) fields Σ_i a_i φ̂(r − r_i), with components
     ordered as `names` (used for the fold parities); `deposit_frames` does (F, N) frames at once,
     the frames split over `threads` cores (default `env_threads()`). `Depositor.route` selects the
-    kernel: "rows" (default: whole-vector rows, separable Gaussian), "window" (the former fixed
-    window, kept as the reference), "clipped" (the clipped stencil). All are the same exact deposit.
+    kernel: "rows" (whole-vector rows, separable Gaussian), "window" (the fixed window: the former
+    default and the reference), "clipped" (the clipped stencil), "auto" (default: the fixed window
+    for Lucy, the rows for Gaussian; the faster of the two in the bench). All are the exact deposit.
     """
 
-    route = "rows"
+    route = "auto"
 
     def __init__(self, grid, kind: str, w: float, names: tuple[str, ...], threads: int | None = None):
         self.grid = grid
@@ -368,6 +373,9 @@ class Depositor:
     def new_padded(self) -> np.ndarray:
         return np.zeros(self.shape_padded)
 
+    def uses_rows(self) -> bool:
+        return self.route == "rows" or (self.route == "auto" and self.kind == "gaussian")
+
     def _args(self):
         g = self.grid
         return self.x0, self.z0, g.dx, g.dz, self.c, self.w, self.code
@@ -379,7 +387,7 @@ class Depositor:
         args = self._args()
         if self.route == "clipped":
             _deposit(x, z, a, padded, *args, self.buf)
-        elif self.route == "window":
+        elif not self.uses_rows() and self.threads == 1:
             _deposit_window(x, z, a, padded, *args, self.ox, self.oz, self.win[0], self.buf, 0, x.shape[0])
         elif self.threads == 1:
             _deposit_rows(x, z, a, padded, *args, self.rox, self.roz, self.rwin[0], self.rg[0], self.buf,
@@ -409,7 +417,7 @@ class Depositor:
         """(F, nf, nz, nx) fields of F frames: x, z (F, N), amounts (F, N, nf); frames split over the threads."""
         x, z = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(z, np.float64)
         a = np.ascontiguousarray(amounts, np.float64)
-        if self.route != "rows":
+        if self.route == "clipped":
             return np.stack([self.deposit(x[f], z[f], a[f]) for f in range(x.shape[0])])
         nt = max(1, min(self.threads, x.shape[0]))
         if nt > 1:
@@ -419,6 +427,8 @@ class Depositor:
             pads = self._pads = np.zeros((nt,) + self.shape_padded)
         out = np.empty((x.shape[0], len(self.names), self.grid.nz, self.grid.nx))
         fold = np.r_[self.px, self.pz, self.grid.nx, self.grid.nz, self.sx, self.sz].astype(float)
-        _deposit_frames(x, z, a, out, pads[:nt], *self._args(), self.rox, self.roz, self.rwin[:nt],
-                        self.rg[:nt], self.bufs[:nt], fold)
+        rows = self.uses_rows()
+        ox, oz, wins = (self.rox, self.roz, self.rwin) if rows else (self.ox, self.oz, self.win)
+        _deposit_frames(x, z, a, out, pads[:nt], *self._args(), rows, ox, oz, wins[:nt], self.rg[:nt],
+                        self.bufs[:nt], fold)
         return out

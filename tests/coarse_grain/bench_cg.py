@@ -2,9 +2,10 @@
 
 Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, 2018 grains, its 64 x 64
 continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the load:
-  * deposit: the row kernel (new: whole-vector rows, separable Gaussian), per frame and F frames at a
-    time on 1 and 2 threads (frames split over the threads), vs the fixed-window kernel (old, the
-    previous default) vs the clipped stencil vs the plain direct sum; density + mass flux (3 fields)
+  * deposit: the default route (new, "auto": the fixed window for Lucy, whole-vector rows with a
+    separable Gaussian), per frame and 20 frames at a time on 1 and 2 threads (frames split over the
+    threads), vs the fixed window per frame (old, the previous default), the rows kernel for both
+    kinds, the clipped stencil and the plain direct sum; density + mass flux (3 fields)
     and all six fields; and where a 3-field grain's time goes (weights, accumulation, their floors);
   * Moments.add: one fused numba pass (new) vs the numpy expression (old), bit-identical;
   * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
@@ -83,8 +84,8 @@ def _interleaved(fns, n_items, repeats=7):
 
 
 ROUTES = (  # (variant, route, frames at once, threads)
-    ("clipped", "clipped", False, 1), ("window_old", "window", False, 1), ("rows_new", "rows", False, 1),
-    ("rows_frames_1_thread", "rows", True, 1), ("rows_frames_2_threads", "rows", True, 2))
+    ("clipped", "clipped", False, 1), ("window_old", "window", False, 1), ("rows", "rows", False, 1),
+    ("auto_new", "auto", False, 1), ("auto_frames_1_thread", "auto", True, 1), ("auto_frames_2_threads", "auto", True, 2))
 
 
 def _route_fns(grid, w, x, z, a):
@@ -105,7 +106,7 @@ def _route_fns(grid, w, x, z, a):
                         return dep.deposit_frames(x, z, aa)
                     return np.stack([dep.deposit(x[k], z[k], aa[k]) for k in range(F)])
                 finally:
-                    Depositor.route = "rows"
+                    Depositor.route = "auto"
             run()  # compile / load the cache
             fns[f"{label}/{variant}"] = run
     return fns
@@ -131,16 +132,16 @@ def _deposit_rates(W, H, d, n):
         out["cpu"].setdefault(label, {})[variant] = cpu[key]
         out["wall"].setdefault(label, {})[variant] = wall[key]
     for label, r in out["cpu"].items():
-        r["rows_new_over_window_old"] = r["rows_new"] / r["window_old"]
-        r["rows_frames_1_thread_over_window_old"] = r["rows_frames_1_thread"] / r["window_old"]
+        r["rows_over_window_old"] = r["rows"] / r["window_old"]
+        r["auto_frames_1_thread_over_window_old"] = r["auto_frames_1_thread"] / r["window_old"]
         wl = out["wall"][label]
-        wl["2_threads_over_1_thread"] = wl["rows_frames_2_threads"] / wl["rows_frames_1_thread"]
-        wl["rows_frames_2_threads_over_window_old"] = wl["rows_frames_2_threads"] / wl["window_old"]
+        wl["2_threads_over_1_thread"] = wl["auto_frames_2_threads"] / wl["auto_frames_1_thread"]
+        wl["auto_frames_2_threads_over_window_old"] = wl["auto_frames_2_threads"] / wl["window_old"]
     m = 60  # the plain direct sum is slow: a subset, same geometry and kernel
     px, pz = [PARITY_X[q] for q in NAMES], [PARITY_Z[q] for q in NAMES]
     out["direct_sum_lucy_6_fields_cpu"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m],
                                                                         a[0, :m], px, pz), m, repeats=3)
-    out["rows_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["rows_new"] / out["direct_sum_lucy_6_fields_cpu"]
+    out["rows_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["auto_new"] / out["direct_sum_lucy_6_fields_cpu"]
     ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], px, pz)
     out["max_rel_difference_vs_direct_sum"] = {}
     for variant, route, frames, threads in ROUTES:
@@ -149,7 +150,7 @@ def _deposit_rates(W, H, d, n):
             dep = Depositor(grid, "lucy", w, NAMES, threads=threads)
             fast = dep.deposit_frames(x[:1, :m], z[:1, :m], a[:1, :m])[0] if frames else dep.deposit(x[0, :m], z[0, :m], a[0, :m])
         finally:
-            Depositor.route = "rows"
+            Depositor.route = "auto"
         out["max_rel_difference_vs_direct_sum"][variant] = float(np.max(np.abs(fast - ref)) / np.max(np.abs(ref)))
     return out
 
@@ -392,8 +393,8 @@ def test_bench_cg(tmp_path):
         "deposit_particle_frames_per_s": dep,
         "cost_per_particle_lucy_3_fields": _cost_per_particle(W, H, d, n),
         "target_particle_frames_per_s_rho_massflux": TARGET,
-        "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["rows_frames_1_thread"] >= TARGET),
-        "target_met_two_threads_wall": bool(r3["rows_frames_2_threads"] >= TARGET),
+        "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["auto_frames_1_thread"] >= TARGET),
+        "target_met_two_threads_wall": bool(r3["auto_frames_2_threads"] >= TARGET),
         "load_average_1_5_15_after_deposits": os.getloadavg(),
         "moments_add": _moments_rates(),
         "frame_reads": _frame_reads(tmp_path, n),

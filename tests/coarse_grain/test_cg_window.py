@@ -1,5 +1,6 @@
-"""The deposit routes: the row kernel (default) against the plain direct sum and against the former
-fixed-window kernel (the reference route), and the clipped stencil.
+"""The deposit routes: the default ("auto": fixed window for Lucy, rows for Gaussian) and the row kernel
+against the plain direct sum and against the fixed-window kernel (the reference route), and the
+clipped stencil.
 
 Particles inside the box, on its walls and corners, and outside it (where a window leaves the
 padded grid and the clipped kernel takes over), on one and on two threads, one frame at a time and
@@ -29,7 +30,7 @@ def _route(route, grid, kind, w, names, x, z, a, threads=1):
         Depositor.route = route
         return Depositor(grid, kind, w, names, threads=threads).deposit(x, z, a)
     finally:
-        Depositor.route = "rows"
+        Depositor.route = "auto"
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -58,18 +59,22 @@ def test_row_kernel_equals_window_kernel(kind, w, nx, names):
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])
-def test_frames_at_once_equal_frame_by_frame(threads):
-    """deposit_frames splits 5 frames over the threads (blocks of 1-3 frames); each equals its own deposit."""
+@pytest.mark.parametrize("route, kind", [("auto", "lucy"), ("auto", "gaussian"), ("rows", "lucy")])
+def test_frames_at_once_equal_frame_by_frame(threads, route, kind):
+    """deposit_frames splits 5 frames over the threads (blocks of 1-3 frames); each equals the reference."""
     grid = Grid(14.0, 11.0, 21, 17)
     x, z, a = _particles()
     rng = np.random.default_rng(6)
     X = np.stack([rng.permutation(x) for _ in range(5)])
     Z = np.stack([rng.uniform(0, 11, x.size) for _ in range(5)])
     A = rng.normal(size=(5, x.size, 3))
-    dep = Depositor(grid, "lucy", 1.2, NAMES[:3], threads=threads)
-    many = dep.deposit_frames(X, Z, A)
+    try:
+        Depositor.route = route
+        many = Depositor(grid, kind, 1.2, NAMES[:3], threads=threads).deposit_frames(X, Z, A)
+    finally:
+        Depositor.route = "auto"
     for f in range(5):
-        ref = _route("window", grid, "lucy", 1.2, NAMES[:3], X[f], Z[f], A[f])
+        ref = _route("window", grid, kind, 1.2, NAMES[:3], X[f], Z[f], A[f])
         assert np.max(np.abs(many[f] - ref)) <= 1e-13 * np.max(np.abs(ref))
 
 
