@@ -239,31 +239,40 @@ def _deposit_rows(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, bu
         _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SP)
 
 
-@nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
-def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, rows, ox, oz, wins, gs, bufs, fold):
-    """Frames X[f], Z[f], A[f] → out[f] (folded), the frames split into pads.shape[0] contiguous blocks.
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _frames_block(X, Z, A, out, pad, x0, z0, dx, dz, c, w, kind, rows, ox, oz, win, g, buf, fold, f0, f1):
+    """Frames f0..f1: X[f], Z[f], A[f] → out[f] (folded) through one padded grid and one scratch.
 
-    Each block (one thread) owns its frames, its padded grid, its scratch and its slices of out:
-    no shared writes, no reduction. rows: `_deposit_rows` (else `_deposit_window`, whose ox, oz,
-    wins are then passed); fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
+    rows: `_deposit_rows` (else `_deposit_window`, whose ox, oz, win are then passed);
+    fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
     """
-    nt = pads.shape[0]
-    F = X.shape[0]
     n = X.shape[1]
     nf = A.shape[2]
     gpx, gpz, nx, nz = int(fold[0]), int(fold[1]), int(fold[2]), int(fold[3])
     sx = fold[4:4 + nf]
     sz = fold[4 + nf:4 + 2 * nf]
+    for f in range(f0, f1):
+        pad[:] = 0.0
+        if rows:
+            _deposit_rows(X[f], Z[f], A[f], pad, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, buf, 0, n)
+        else:
+            _deposit_window(X[f], Z[f], A[f], pad, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf, 0, n)
+        out[f][:] = 0.0
+        _fold(pad, out[f], gpx, gpz, sx, sz, nx, nz)
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
+def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, rows, ox, oz, wins, gs, bufs, fold):
+    """`_frames_block` with the frames split into pads.shape[0] contiguous blocks, one per thread.
+
+    Each block owns its frames, its padded grid, its scratch and its slices of out: no shared
+    writes, no reduction.
+    """
+    nt = pads.shape[0]
+    F = X.shape[0]
     for t in nb.prange(nt):
-        for f in range(t * F // nt, (t + 1) * F // nt):
-            pads[t][:] = 0.0
-            if rows:
-                _deposit_rows(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t],
-                              bufs[t], 0, n)
-            else:
-                _deposit_window(X[f], Z[f], A[f], pads[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], bufs[t], 0, n)
-            out[f][:] = 0.0
-            _fold(pads[t], out[f], gpx, gpz, sx, sz, nx, nz)
+        _frames_block(X, Z, A, out, pads[t], x0, z0, dx, dz, c, w, kind, rows, ox, oz, wins[t], gs[t], bufs[t],
+                      fold, t * F // nt, (t + 1) * F // nt)
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
@@ -429,6 +438,10 @@ class Depositor:
         fold = np.r_[self.px, self.pz, self.grid.nx, self.grid.nz, self.sx, self.sz].astype(float)
         rows = self.uses_rows()
         ox, oz, wins = (self.rox, self.roz, self.rwin) if rows else (self.ox, self.oz, self.win)
-        _deposit_frames(x, z, a, out, pads[:nt], *self._args(), rows, ox, oz, wins[:nt], self.rg[:nt],
-                        self.bufs[:nt], fold)
+        if nt == 1:  # no parallel runtime to start (a process's start-up)
+            _frames_block(x, z, a, out, pads[0], *self._args(), rows, ox, oz, wins[0], self.rg[0], self.bufs[0],
+                          fold, 0, x.shape[0])
+        else:
+            _deposit_frames(x, z, a, out, pads[:nt], *self._args(), rows, ox, oz, wins[:nt], self.rg[:nt],
+                            self.bufs[:nt], fold)
         return out
