@@ -107,6 +107,36 @@ def _deposit(px, pz, a, out, x0, z0, dx, dz, c, w, kind, buf):
         _add_weights(out, a, i, buf, s, dA, l0, k0, nl, nk)
 
 
+@nb.njit(inline="always", fastmath=True, nogil=True)
+def _window_weights(ex, ez, c, w, kind, flat, ox, oz):
+    """flat[j] = φ at the window's cell j (offsets ox[j] + ex, oz[j] + ez), 0 past the cut-off; returns Σ."""
+    c2 = c * c
+    s = 0.0
+    if kind == 0:  # two loops, not a branch per cell: each vectorises
+        invc = 1.0 / c
+        for j in range(flat.shape[0]):
+            ddx = ox[j] + ex
+            ddz = oz[j] + ez
+            r2 = ddx * ddx + ddz * ddz
+            q = math.sqrt(r2) * invc
+            omq = 1.0 - q
+            v = (1.0 + 3.0 * q) * omq * omq * omq
+            v = v if r2 < c2 else 0.0
+            flat[j] = v
+            s += v
+    else:
+        inv2w2 = 0.5 / (w * w)
+        for j in range(flat.shape[0]):
+            ddx = ox[j] + ex
+            ddz = oz[j] + ez
+            r2 = ddx * ddx + ddz * ddz
+            v = math.exp(-r2 * inv2w2)
+            v = v if r2 < c2 else 0.0
+            flat[j] = v
+            s += v
+    return s
+
+
 @nb.njit(cache=True, fastmath=True, nogil=True)
 def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf, i0, i1):
     """`_deposit` for particles i0..i1 with a FIXED window of win.shape = (SZ, SX) cells per particle.
@@ -121,11 +151,7 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
     NX = out.shape[2]
     SZ = win.shape[0]
     SX = win.shape[1]
-    S = SZ * SX
-    flat = win.reshape(S)
-    c2 = c * c
-    invc = 1.0 / c
-    inv2w2 = 0.5 / (w * w)
+    flat = win.reshape(SZ * SX)
     dA = dx * dz
     for i in range(i0, i1):
         xi = px[i]
@@ -135,29 +161,7 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
         if k0 < 0 or l0 < 0 or k0 + SX > NX or l0 + SZ > NZ:
             _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
             continue
-        ex = x0 + k0 * dx - xi
-        ez = z0 + l0 * dz - zi
-        s = 0.0
-        if kind == 0:  # two loops, not a branch per cell: each vectorises
-            for j in range(S):
-                ddx = ox[j] + ex
-                ddz = oz[j] + ez
-                r2 = ddx * ddx + ddz * ddz
-                q = math.sqrt(r2) * invc
-                omq = 1.0 - q
-                v = (1.0 + 3.0 * q) * omq * omq * omq
-                v = v if r2 < c2 else 0.0
-                flat[j] = v
-                s += v
-        else:
-            for j in range(S):
-                ddx = ox[j] + ex
-                ddz = oz[j] + ez
-                r2 = ddx * ddx + ddz * ddz
-                v = math.exp(-r2 * inv2w2)
-                v = v if r2 < c2 else 0.0
-                flat[j] = v
-                s += v
+        s = _window_weights(x0 + k0 * dx - xi, z0 + l0 * dz - zi, c, w, kind, flat, ox, oz)
         if s <= 0.0:
             continue
         _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SX)

@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 import pytest
 
-from coarse_grain.kernels import PARITY_X, PARITY_Z, Depositor, _add_weights, _row_weights
+from coarse_grain.kernels import PARITY_X, PARITY_Z, Depositor, _add_weights, _row_weights, _window_weights
 from coarse_grain.stats import Moments
 from dem_cases.ingest import FRAME_COMPRESSION
 from granconv.case import load_case, validate
@@ -156,23 +156,32 @@ def _deposit_rates(W, H, d, n):
 
 
 @nb.njit(cache=False, nogil=True, fastmath=True)
-def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, ox, oz, win, g):
-    """The row kernel's weight evaluation alone (no accumulation) for every particle."""
+def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, rows, ox, oz, win, g):
+    """A route's weight evaluation alone (no accumulation) for every particle inside the padded grid."""
     s = 0.0
+    SZ, SW = win.shape
+    flat = win.reshape(SZ * SW)
     for i in range(px.shape[0]):
         k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
         l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
-        s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+        if rows:
+            s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+        else:
+            s += _window_weights(x0 + k0 * dx - px[i], z0 + l0 * dz - pz[i], c, w, kind, flat, ox, oz)
     return s
 
 
 @nb.njit(cache=False, nogil=True, fastmath=True)
 def _scatter_only(px, pz, a, out, x0, z0, dx, dz, c, win):
-    """The row kernel's accumulation alone (fixed weights) for every particle."""
+    """A route's accumulation alone (fixed weights), with the kernels' bounds check (it lets the rows vectorise)."""
+    NZ, NX = out.shape[1], out.shape[2]
+    SZ, SW = win.shape
     for i in range(px.shape[0]):
         k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
         l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
-        _add_weights(out, a, i, win, 1.0, dx * dz, l0, k0, win.shape[0], win.shape[1])
+        if k0 < 0 or l0 < 0 or k0 + SW > NX or l0 + SZ > NZ:
+            continue
+        _add_weights(out, a, i, win, 1.0, dx * dz, l0, k0, SZ, SW)
 
 
 @nb.njit(cache=False, nogil=True, fastmath=True)
@@ -200,8 +209,9 @@ def _store_floor(out, win, reps):
 
 
 def _cost_per_particle(W, H, d, n):
-    """Where a 3-field Lucy deposit's time goes per particle: weights, accumulation (grains in file order and
-    sorted by row), and the floors of each (square roots, L1-resident row updates). ns per particle, CPU."""
+    """Where a 3-field Lucy deposit's time goes per particle, for the fixed window (the default for Lucy)
+    and the rows: weights alone, accumulation alone (grains in file order and sorted by row), the whole
+    kernel, and the floors (square roots, L1-resident row updates). ns per particle, CPU."""
     grid = Grid(W, H, 64, 64)
     dep = Depositor(grid, "lucy", 2.0 * d, NAMES[:3], threads=1)
     F = 20
@@ -209,32 +219,55 @@ def _cost_per_particle(W, H, d, n):
     x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 3))
     order = np.argsort(np.floor(z / grid.dz) * 2 * W + x, axis=1)
     xs, zs = np.take_along_axis(x, order, 1), np.take_along_axis(z, order, 1)
-    win, g, pad = dep.rwin[0], dep.rg[0], dep.new_padded()
-    win[:] = 1.0 / win.size
-    SZ, SP = win.shape
-    r2 = rng.uniform(0, dep.c ** 2, SZ * SP)
-    small = np.zeros((3, SZ, SP))
     args = (dep.x0, dep.z0, grid.dx, grid.dz, dep.c)
-    reps = 2000
-    fns = {"full_rows_kernel": lambda: dep.deposit_frames(x, z, a),
-           "weights_only": lambda: [_weights_only(x[k], z[k], *args, dep.w, 0, dep.rox, dep.roz, win, g) for k in range(F)],
-           "accumulation_only": lambda: [_scatter_only(x[k], z[k], a[k], pad, *args, win) for k in range(F)],
-           "accumulation_only_grains_sorted_by_row": lambda: [_scatter_only(xs[k], zs[k], a[k], pad, *args, win)
-                                                               for k in range(F)]}
+    fns, cells, wins = {}, {}, {}
+    for route, rows, ox, oz, win in (("window", False, dep.ox, dep.oz, dep.win[0].copy()),
+                                     ("rows", True, dep.rox, dep.roz, dep.rwin[0].copy())):
+        cells[route], wins[route] = list(win.shape), win
+        pad = dep.new_padded()
+        fns[f"{route}/weights_only"] = lambda ox=ox, oz=oz, win=win, rows=rows: [
+            _weights_only(x[k], z[k], *args, dep.w, 0, rows, ox, oz, win, dep.rg[0]) for k in range(F)]
+        fns[f"{route}/accumulation_only"] = lambda win=win, pad=pad: [
+            _scatter_only(x[k], z[k], a[k], pad, *args, win / win.size) for k in range(F)]
+        fns[f"{route}/accumulation_only_sorted_by_row"] = lambda win=win, pad=pad: [
+            _scatter_only(xs[k], zs[k], a[k], pad, *args, win / win.size) for k in range(F)]
+        fns[f"{route}/whole_kernel"] = lambda route=route: _routed(route, dep.deposit_frames, x, z, a)
     for fn in fns.values():
         fn()
-    _sqrt_floor(r2, 2), _store_floor(small, win, 2)
     cpu, _ = _interleaved(fns, n * F)
-    floors, _ = _interleaved({"sqrt": lambda: _sqrt_floor(r2, reps), "store": lambda: _store_floor(small, win, reps)},
-                             reps)
-    ns = {k: 1e9 / v for k, v in cpu.items()}
-    sqrt_ns, row_ns = 1e9 / floors["sqrt"] / r2.size, 1e9 / floors["store"] / small.size
-    disc = math.pi * (dep.c / grid.dx) * (dep.c / grid.dz)
-    return {"ns_per_particle": ns, "window_cells": [SZ, SP], "cells_in_disc": disc,
-            "floor_ns_per_sqrt_L1": sqrt_ns, "floor_ns_per_cell_update_L1": row_ns,
-            "padded_grid_kib_3_fields": pad.nbytes / 1024,
-            "bound_ns_per_particle": SZ * SP * (sqrt_ns + 3 * row_ns),
-            "bound_particle_frames_per_s": 1e9 / (SZ * SP * (sqrt_ns + 3 * row_ns))}
+    ns = {}
+    for key, v in cpu.items():
+        route, part = key.split("/")
+        ns.setdefault(route, {})[part] = 1e9 / v
+    return {"ns_per_particle": ns, "window_cells_z_x": cells, "cells_in_disc": math.pi * (dep.c / grid.dx) ** 2,
+            "padded_grid_kib_3_fields": dep.new_padded().nbytes / 1024, **_floors(wins)}
+
+
+def _routed(route, fn, *args):
+    Depositor.route = route
+    try:
+        return fn(*args)
+    finally:
+        Depositor.route = "auto"
+
+
+def _floors(wins):
+    """ns per square root and per row-cell update with everything in L1, and the bound they give a window:
+    cells × (one root + 3 updates)."""
+    rng = np.random.default_rng(1)
+    reps = 2000
+    out = {}
+    for route, win in wins.items():
+        r2 = rng.uniform(0, 1.0, win.size)
+        small = np.zeros((3,) + win.shape)
+        _sqrt_floor(r2, 2), _store_floor(small, win, 2)
+        cpu, _ = _interleaved({"sqrt": lambda: _sqrt_floor(r2, reps), "store": lambda: _store_floor(small, win, reps)},
+                              reps)
+        sq, st = 1e9 / cpu["sqrt"] / r2.size, 1e9 / cpu["store"] / small.size
+        out[route] = {"floor_ns_per_sqrt_L1": sq, "floor_ns_per_cell_update_L1": st,
+                      "bound_ns_per_particle": win.size * (sq + 3 * st),
+                      "bound_particle_frames_per_s": 1e9 / (win.size * (sq + 3 * st))}
+    return {"floors": out}
 
 
 def _moments_rates():
