@@ -3,9 +3,10 @@
 Geometry of dem_cases/examples/paper_reference.toml (a 49.7 d square box, 2018 grains, its 64 x 64
 continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the load:
   * deposit: the default route (new, "auto": the fixed window for Lucy, whole-vector rows with a
-    separable Gaussian), per frame and 20 frames at a time on 1 and 2 threads (frames split over the
-    threads), vs the fixed window per frame (old, the previous default), the rows kernel for both
-    kinds, the clipped stencil and the plain direct sum; density + mass flux (3 fields)
+    separable Gaussian; grains taken in order of their first grid row), per frame and 20 frames at a
+    time on 1 and 2 threads (frames split over the threads), vs the kernel module before this change
+    (old, loaded from git: the fixed window, grains in file order), each route of the new module
+    (window, rows, clipped stencil) and the plain direct sum; density + mass flux (3 fields)
     and all six fields; and where a 3-field grain's time goes (weights, accumulation, their floors);
   * Moments.add: one fused numba pass (new) vs the numpy expression (old), bit-identical;
   * frame reads: gzip-1+shuffle (old store) vs lzf+shuffle vs no filter (new store), frames holding
@@ -83,24 +84,42 @@ def _interleaved(fns, n_items, repeats=7):
     return {k: n_items / cpu[k] for k in fns}, {k: n_items / wall[k] for k in fns}
 
 
-ROUTES = (  # (variant, route, frames at once, threads)
-    ("clipped", "clipped", False, 1), ("window_old", "window", False, 1), ("rows", "rows", False, 1),
+BEFORE = "62cecce"  # main before this change: the fixed-window kernel, grains in file order, one frame a call
+ROUTES = (  # (variant, route, frames at once, threads); "old" is the kernel module at BEFORE
+    ("old", "old", False, 1), ("clipped", "clipped", False, 1), ("window", "window", False, 1), ("rows", "rows", False, 1),
     ("auto_new", "auto", False, 1), ("auto_frames_1_thread", "auto", True, 1), ("auto_frames_2_threads", "auto", True, 2))
+
+
+def previous_depositor():
+    """`Depositor` as it was at BEFORE, loaded from git, so the old kernel runs beside the new one."""
+    import importlib.util
+    import tempfile
+    from pathlib import Path
+
+    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:coarse_grain/kernels.py"],
+                          capture_output=True, text=True, check=True).stdout
+    path = Path(tempfile.mkdtemp()) / "kernels_before.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("kernels_before", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.Depositor
 
 
 def _route_fns(grid, w, x, z, a):
     """One callable per (field set, route): F frames each, the route selected only inside the call."""
     fns = {}
     F = x.shape[0]
+    Old = previous_depositor()
     for label, kind, width, names in (("lucy_rho_massflux_3_fields", "lucy", w, NAMES[:3]),
                                       ("lucy_6_fields", "lucy", w, NAMES),
                                       ("gaussian_6_fields", "gaussian", w / 2, NAMES)):
         aa = np.ascontiguousarray(a[..., :len(names)])
         for variant, route, frames, threads in ROUTES:
-            dep = Depositor(grid, kind, width, names, threads=threads)
+            dep = (Old if route == "old" else Depositor)(grid, kind, width, names, threads=threads)
 
             def run(dep=dep, aa=aa, route=route, frames=frames):
-                Depositor.route = route
+                Depositor.route = "auto" if route == "old" else route
                 try:
                     if frames:
                         return dep.deposit_frames(x, z, aa)
@@ -121,22 +140,22 @@ def _deposit_rates(W, H, d, n):
     x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
     fns = _route_fns(grid, w, x, z, a)
     diff = {}
-    for key, fn in fns.items():  # each route against the previous default (the fixed window), all frames
+    for key, fn in fns.items():  # each route against the old kernel, all frames
         label, variant = key.split("/")
-        ref = fns[f"{label}/window_old"]()
+        ref = fns[f"{label}/old"]()
         diff.setdefault(label, {})[variant] = float(np.max(np.abs(fn() - ref)) / np.max(np.abs(ref)))
     cpu, wall = _interleaved(fns, n * F)
-    out = {"cpu": {}, "wall": {}, "max_rel_difference_vs_window_old": diff}
+    out = {"cpu": {}, "wall": {}, "max_rel_difference_vs_old": diff}
     for key in fns:
         label, variant = key.split("/")
         out["cpu"].setdefault(label, {})[variant] = cpu[key]
         out["wall"].setdefault(label, {})[variant] = wall[key]
     for label, r in out["cpu"].items():
-        r["rows_over_window_old"] = r["rows"] / r["window_old"]
-        r["auto_frames_1_thread_over_window_old"] = r["auto_frames_1_thread"] / r["window_old"]
+        for v in ("window", "rows", "auto_new", "auto_frames_1_thread"):
+            r[f"{v}_over_old"] = r[v] / r["old"]
         wl = out["wall"][label]
         wl["2_threads_over_1_thread"] = wl["auto_frames_2_threads"] / wl["auto_frames_1_thread"]
-        wl["auto_frames_2_threads_over_window_old"] = wl["auto_frames_2_threads"] / wl["window_old"]
+        wl["auto_frames_2_threads_over_old"] = wl["auto_frames_2_threads"] / wl["old"]
     m = 60  # the plain direct sum is slow: a subset, same geometry and kernel
     px, pz = [PARITY_X[q] for q in NAMES], [PARITY_Z[q] for q in NAMES]
     out["direct_sum_lucy_6_fields_cpu"] = _best_rate(lambda: direct_sum(grid, "lucy", w, x[0, :m], z[0, :m],
@@ -144,10 +163,11 @@ def _deposit_rates(W, H, d, n):
     out["rows_over_direct_sum_lucy_6_fields_cpu"] = out["cpu"]["lucy_6_fields"]["auto_new"] / out["direct_sum_lucy_6_fields_cpu"]
     ref = direct_sum(grid, "lucy", w, x[0, :m], z[0, :m], a[0, :m], px, pz)
     out["max_rel_difference_vs_direct_sum"] = {}
+    Old = previous_depositor()
     for variant, route, frames, threads in ROUTES:
-        Depositor.route = route
+        Depositor.route = "auto" if route == "old" else route
         try:
-            dep = Depositor(grid, "lucy", w, NAMES, threads=threads)
+            dep = (Old if route == "old" else Depositor)(grid, "lucy", w, NAMES, threads=threads)
             fast = dep.deposit_frames(x[:1, :m], z[:1, :m], a[:1, :m])[0] if frames else dep.deposit(x[0, :m], z[0, :m], a[0, :m])
         finally:
             Depositor.route = "auto"
@@ -443,7 +463,7 @@ def test_bench_cg(tmp_path):
     print("\ncoarse-graining bench (load %.1f -> %.1f):" % (load0[0], os.getloadavg()[0]))
     print(json.dumps(out, indent=2, default=float))
     assert max(dep["max_rel_difference_vs_direct_sum"].values()) < 1e-12
-    assert max(v for r in dep["max_rel_difference_vs_window_old"].values() for v in r.values()) < 1e-13
+    assert max(v for r in dep["max_rel_difference_vs_old"].values() for v in r.values()) < 1e-13
     assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]
 
 
