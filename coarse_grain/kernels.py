@@ -329,6 +329,26 @@ def moments_add(q, ref, s1, s2, cr):
             cr[f, j] += (q[0, j] - ref[0, j]) * d
 
 
+def _omp_first() -> None:
+    """Put numba's OpenMP pool first, unless a pool runs already or the user named a layer.
+
+    With numba's default order (TBB first when installed, as here) a prange of two blocks can run both
+    on one thread (seen in the continuum's banded stage, `continuum/fv/kernels_fused.py`); OpenMP's
+    static schedule gives block t to thread t.
+    """
+    from numba.np.ufunc import parallel
+
+    if parallel._is_initialized or str(nb.config.THREADING_LAYER).lower() != "default":
+        return
+    os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = "omp tbb workqueue"
+    nb.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+
+def _use_threads(n: int) -> None:
+    _omp_first()
+    nb.set_num_threads(min(n, nb.config.NUMBA_NUM_THREADS))
+
+
 def env_threads() -> int:
     """Cores for one deposit: GRANCONV_THREADS (default 1; sweeps run one process per core)."""
     from granconv.errors import InputError
@@ -406,7 +426,7 @@ class Depositor:
             _deposit_rows(x, z, a, padded, *args, self.rox, self.roz, self.rwin[0], self.rg[0], self.buf,
                           0, x.shape[0])
         else:
-            nb.set_num_threads(min(self.threads, nb.config.NUMBA_NUM_THREADS))
+            _use_threads(self.threads)
             outs = np.zeros((self.threads,) + padded.shape)
             _deposit_threads(x, z, a, outs, *args, self.rox, self.roz, self.rwin, self.rg, self.bufs)
             padded += outs.sum(axis=0)
@@ -434,7 +454,7 @@ class Depositor:
             return np.stack([self.deposit(x[f], z[f], a[f]) for f in range(x.shape[0])])
         nt = max(1, min(self.threads, x.shape[0]))
         if nt > 1:
-            nb.set_num_threads(min(nt, nb.config.NUMBA_NUM_THREADS))
+            _use_threads(nt)
         pads = getattr(self, "_pads", None)
         if pads is None or pads.shape[0] < nt:
             pads = self._pads = np.zeros((nt,) + self.shape_padded)
