@@ -56,11 +56,14 @@ phase_bins = 8
 @pytest.fixture
 def frozen_code(tmp_path):
     """A snapshot of the packages, first on PYTHONPATH for every process of the test: the tree is
-    edited while tests run, and a reference computed by other code is not a reference."""
+    edited while tests run, and a reference computed by other code is not a reference. The numba
+    disk caches are copied with the sources (copytree keeps mtimes, and numba serves a cached kernel
+    only while its source file's mtime and size match), so the snapshot loads the kernels the tree
+    compiled from the same source instead of compiling them all again."""
     snap = tmp_path / "code"
     for pkg in ("granconv", "dem_cases", "coarse_grain", "continuum", "compare"):
         if (ROOT / pkg).is_dir():
-            shutil.copytree(ROOT / pkg, snap / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            shutil.copytree(ROOT / pkg, snap / pkg, ignore=shutil.ignore_patterns("*.pyc"))
     return {"PYTHONPATH": str(snap)}
 
 
