@@ -113,8 +113,9 @@ def warm_deposits() -> list[str]:
 
 def main(argv=None) -> int:
     c0 = time.process_time()
-    for line in warm_solves() + warm_floquet() + warm_deposits():
-        print(f"warmup: {line}", flush=True)
+    for warm in (warm_solves, warm_floquet, warm_deposits):
+        for line in warm():
+            print(f"warmup: {line}", flush=True)
     print(f"warmup: numba caches filled in {time.process_time() - c0:.1f} s CPU")
     return 0
 
