@@ -102,7 +102,8 @@ def warm_deposits() -> list[str]:
             for threads in (1, 2):
                 dep = Depositor(Grid(10.0, 10.0, 16, 16), kind, 1.0, names, threads=threads)
                 dep.deposit(x, z, np.ones((50, len(names))))
-                dep.deposit_frames(x[None], z[None], np.ones((1, 50, len(names))))  # the stage's route
+                dep.deposit_frames(np.stack([x, z]), np.stack([z, x]), np.ones((2, 50, len(names))))  # the stage's
+                # route; two frames, so 2 threads take the parallel kernel
                 done.append(f"deposit {kind} {len(names)} fields, {threads} thread(s)")
     moments = Moments((3, 4, 4))
     for _ in range(2):
