@@ -454,18 +454,33 @@ def _relax_row(relax, S, out, kk, RZ, VZ, t, h, params, nx):
 
 
 @numba.njit(**_OPTS)
-def relax_state(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
-    """out = U after a model's stiff relaxation over h, row by row in one pass (`_relax_row`; with `scan`,
-    each row scanned as `stage_block` does). out may be U (in place)."""
-    nz, nx = U.shape[1], U.shape[2]
+def relax_block(relax, U, out, k_lo, k_hi, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+    """Rows k_lo ≤ k < k_hi of out = U after a model's stiff relaxation over h, row by row in one pass
+    (`_relax_row`; with `scan`, each row scanned as `stage_block` does). out may be U (in place)."""
+    nx = U.shape[2]
     RZ = np.empty((1, nx))
     VZ = np.empty((1, nx))
     RB = np.empty(nx)
     CB = np.empty(nx)
-    for k in range(nz):
+    for k in range(k_lo, k_hi):
         _relax_row(relax, U, out, k, RZ, VZ, t, h, params, nx)
         if scan:
             scan_row(eos, out, k, RB, CB, rowscan, p, rmax, idx, idz, nx)
+
+
+@numba.njit(**_OPTS)
+def relax_state(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+    """The whole grid of `relax_block` on one core."""
+    relax_block(relax, U, out, 0, U.shape[1], t, h, params, eos, scan, rowscan, p, rmax, idx, idz)
+
+
+@numba.njit(parallel=True, **_OPTS)
+def relax_state_rows(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz, blocks):
+    """The same with the rows split into `blocks` bands run in parallel (rows are independent: no halo)."""
+    nz = U.shape[1]
+    for q in numba.prange(blocks):
+        relax_block(relax, U, out, q * nz // blocks, (q + 1) * nz // blocks, t, h, params, eos, scan, rowscan, p,
+                    rmax, idx, idz)
 
 
 @numba.njit(cache=True)
@@ -474,5 +489,5 @@ def no_relax(rho, vz, t, h, params):
     return
 
 
-for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state):
+for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state, relax_state_rows):
     tolerant_cache(_kernel)

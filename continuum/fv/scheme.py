@@ -158,26 +158,36 @@ class Scheme:
                 g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic, bool(scan),
                 self._rowscan, *self._stage_relax[:1], rt, rh, self._stage_relax[1], relax_after is not None)
         if self.threads > 1:
-            import numba
-            if self._bands is None:  # once: OpenMP's pool (see kf.prefer_openmp), the number of bands
-                kf.prefer_openmp()
-                self._bands = min(self.threads, numba.config.NUMBA_NUM_THREADS, g.nz // 4 or 1)
-            if numba.get_num_threads() != self._bands:
-                numba.set_num_threads(self._bands)
-            kf.fused_stage_rows(*args, self._bands)
+            kf.fused_stage_rows(*args, self._threads_ready())
         else:
             kf.fused_stage(*args)
         self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None
         self.rhs_calls += 1
         return out
 
+    def _threads_ready(self) -> int:
+        """The number of row bands of the threaded fused kernels, with numba's pool on that many threads
+        (the first time: OpenMP's pool, see kernels_fused.prefer_openmp)."""
+        import numba
+        if self._bands is None:
+            from continuum.fv import kernels_fused as kf
+            kf.prefer_openmp()
+            self._bands = min(self.threads, numba.config.NUMBA_NUM_THREADS, self.grid.nz // 4 or 1)
+        if numba.get_num_threads() != self._bands:
+            numba.set_num_threads(self._bands)
+        return self._bands
+
     def relax(self, U: np.ndarray, out: np.ndarray, t: float, h: float, scan: bool = False) -> np.ndarray:
         """out = U after the model's stiff relaxation over [t, t+h] (out may be U); `scan` as in `stage`."""
         m = self.model
         if self.fused and self._relax_kernel is not None:
             from continuum.fv import kernels_fused as kf
-            kf.relax_state(self._relax_kernel, U, out, float(t), float(h), m.relax_params, self.k.eos,
-                           bool(scan), self._rowscan, self.p, self.rmax, self.idx, self.idz)
+            args = (self._relax_kernel, U, out, float(t), float(h), m.relax_params, self.k.eos, bool(scan),
+                    self._rowscan, self.p, self.rmax, self.idx, self.idz)
+            if self.threads > 1:
+                kf.relax_state_rows(*args, self._threads_ready())
+            else:
+                kf.relax_state(*args)
             self._scanned = (out, kf.reduce_scan(self._rowscan)) if scan else None
             return out
         if out is not U:

@@ -4,12 +4,14 @@ Writes docs/bench/continuum.json, docs/figures/continuum_speed_accuracy.png and
 docs/figures/continuum_stability_map.png. Everything is measured in this one run;
 nothing here asserts a timing.
 """
+import functools
 import json
 import math
 import os
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 import pytest
 
@@ -87,13 +89,15 @@ def _moving_state(m, grid, case):
     return U
 
 
-STAGE_VARIANTS = (("fused", "numba", 1), ("fused 2 cores", "numba", 2), ("operators (old path)", "numba-ops", 1),
+STAGE_VARIANTS = (("fused", "numba", 1), ("fused 2 threads", "numba", 2), ("operators (old path)", "numba-ops", 1),
                   ("numpy reference", "numpy", 1))
-BEFORE = "8ca5860"  # the last commit with the previous fused stage (scalar x-face loop) and step (separate scan)
+BEFORE = "62cecce"  # main before the OpenMP bands, the vectorised scan and model B's folded relaxation
 
 
+@functools.lru_cache(maxsize=1)
 def previous_kernels():
-    """The fused-stage module as it was at BEFORE, loaded from git, so the old path runs beside the new one."""
+    """The fused-stage module as it was at BEFORE, loaded from git, so the old path runs beside the new one
+    (once per process: it compiles in a new directory)."""
     import importlib.util
     import subprocess
     import tempfile
@@ -107,38 +111,79 @@ def previous_kernels():
     return mod
 
 
-def previous_stage(ko, sch, U0, Us, out, t, dt, a, b, d):
-    """One stage through the previous fused kernel (one core)."""
+def previous_stage(ko, sch, U0, Us, out, t, dt, a, b, d, scan=False):
+    """One stage through the previous fused kernel (one thread; with `scan`, its previous row scan)."""
     g, m = sch.grid, sch.model
     ax, az = m.body_force(t)
     ko.fused_stage(sch.k.eos, U0, Us, out, sch._no_src, False, a, b, d, dt, g.dx, g.dz, float(ax), float(az),
-                   sch.p, sch.rmax, m.nu, m.chi, sch.periodic)
+                   sch.p, sch.rmax, m.nu, m.chi, sch.periodic, scan, sch._rowscan)
     return out
 
 
-def previous_step(ko, sch, U, t, dt):
-    """An explicit SSP-RK3 step + scan as the time loop did it before: three previous stages, numpy
-    relaxation glue (model B), a separate scan pass, a new output array."""
-    m = sch.model
-
-    def relax(V, tt, h):
-        vx, vz = V[1] / V[0], V[2] / V[0]
-        m.relax(V[0], vx, vz, tt, h)
-        V[1], V[2] = V[0] * vx, V[0] * vz
-        return V
-    if m.has_relax:
-        U = relax(U.copy(), t, 0.5 * dt)
-    U1, U2, out = np.empty_like(U), np.empty_like(U), np.empty_like(U)
-    previous_stage(ko, sch, U, U, U1, t, dt, 0.0, 1.0, 1.0)
-    previous_stage(ko, sch, U, U1, U2, t + dt, dt, 0.75, 0.25, 1.0)
-    previous_stage(ko, sch, U, U2, out, t + 0.5 * dt, dt, 1.0, 2.0, 3.0)
-    if m.has_relax:
-        out = relax(out, t + 0.5 * dt, 0.5 * dt)
-    return ko.scan_state(sch.k.eos, out, sch.p, sch.rmax, sch.idx, sch.idz)
+RK = {"explicit": ((0.0, 1.0, 1.0, 0.0), (0.75, 0.25, 1.0, 1.0), (1.0, 2.0, 3.0, 0.5)),
+      "explicit-rk2": ((0.0, 1.0, 1.0, 0.0), (1.0, 1.0, 2.0, 1.0))}  # (a, b, d, stage time / dt)
 
 
-def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
-    """One SSP-RK3 stage (fluxes + viscous + RK combination), cell-stages/s, all variants interleaved."""
+def previous_step(ko, sch, U, t, dt, integrator="explicit"):
+    """A step + its scan as BEFORE's time loop did it: the previous stages (the scan in the last one), and for
+    model B the previous three-sweep relaxation before and (with the scan) after."""
+    m, vz, rs = sch.model, sch.w, sch._rowscan
+    relax = m.has_relax
+
+    def relaxed(V, out, tt, h, scan):
+        ko.relax_state(sch._relax_kernel, V, out, vz, tt, h, m.relax_params, sch.k.eos, scan, rs, sch.p, sch.rmax,
+                       sch.idx, sch.idz)
+        return out
+    if relax:
+        U = relaxed(U, np.empty_like(U), t, 0.5 * dt, False)
+    Us, coeffs = U, RK[integrator]
+    for j, (a, b, d, c) in enumerate(coeffs):
+        out = np.empty_like(U)
+        previous_stage(ko, sch, U, Us, out, t + c * dt, dt, a, b, d, scan=not relax and j == len(coeffs) - 1)
+        Us = out
+    if relax:
+        relaxed(Us, Us, t + 0.5 * dt, 0.5 * dt, True)
+    return ko.reduce_scan(rs)
+
+
+@numba.njit(parallel=True, cache=False)
+def _busy(n, out):
+    """The compute-bound control: two independent chains of n sin() on up to two threads (no memory traffic)."""
+    for q in numba.prange(2):
+        x = 0.0
+        for i in range(n):
+            x = math.sin(x + i)
+        out[q] = x
+
+
+def control_calls(n=400_000):
+    """The control as two timed calls (1 and 2 threads): its 2/1 ratio says whether two cores were free."""
+    out = np.zeros(2)
+
+    def run(threads):
+        numba.set_num_threads(threads)
+        _busy(n, out)
+        numba.set_num_threads(2)
+    return {"control 1 thread": lambda: run(1), "control 2 threads": lambda: run(2)}, 2 * n
+
+
+def _interleaved(calls, rounds, reps):
+    """Least time of each call over `rounds` interleaved rounds of `reps` calls (numpy and controls fewer)."""
+    best = {k: math.inf for k in calls}
+    for _ in range(rounds):
+        for k, f in calls.items():
+            best[k] = min(best[k], _tmin(f, max(5, reps // 10) if ("numpy" in k or "control" in k) else reps))
+    return best
+
+
+def _control_row(best, work):
+    one, two = work / best.pop("control 1 thread"), work / best.pop("control 2 threads")
+    return {"control_it_per_s_1_thread": one, "control_it_per_s_2_threads": two, "control_two_over_one": two / one}
+
+
+def stage_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=40):
+    """One SSP-RK3 stage (fluxes + viscous + RK combination), cell-stages/s, all variants and the control
+    interleaved: new on 1 and 2 threads, the previous stage, the operator path, numpy."""
     rows = []
     ko = previous_kernels()
     for n in sizes:
@@ -146,58 +191,105 @@ def stage_speeds(case, model="A", sizes=(128, 256), rounds=3, reps=60):
         grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
         U = _moving_state(m, grid, case)
         out = np.empty_like(U)
-        calls = {}
-        for label, backend, threads in STAGE_VARIANTS:
+        calls, work = control_calls()
+        for label, backend, threads in STAGE_VARIANTS[:2] + (STAGE_VARIANTS[2:] if n <= 256 else ()):
             sch = Scheme(m, grid, backend=backend, threads=threads)
             calls[label] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
             if label == "fused":
                 calls["previous fused"] = (lambda sch=sch: previous_stage(ko, sch, U, U, out, 1.0, 1e-3, 0.75, 0.25,
                                                                           1.0))
-        best = {k: math.inf for k in calls}
-        for _ in range(rounds):
-            for k, f in calls.items():
-                best[k] = min(best[k], _tmin(f, reps if "numpy" not in k else max(5, reps // 10)))
+        best = _interleaved(calls, rounds, reps)
+        row = {"model": model, "n": n, "load": load_average(), **_control_row(best, work)}
         sp = {k: n * n / t for k, t in best.items()}
-        rows.append({"model": model, "n": n, "cell_stages_per_s": sp,
-                     "fused_over_previous": sp["fused"] / sp["previous fused"],
-                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
-                     "fused_over_numpy": sp["fused"] / sp["numpy reference"],
-                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
+        row.update({"cell_stages_per_s": sp, "fused_over_previous": sp["fused"] / sp["previous fused"],
+                    "two_threads_over_one": sp["fused 2 threads"] / sp["fused"]})
+        if "numpy reference" in sp:
+            row.update({"fused_over_old": sp["fused"] / sp["operators (old path)"],
+                        "fused_over_numpy": sp["fused"] / sp["numpy reference"]})
+        rows.append(row)
     return rows
 
 
-def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=30):
-    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved:
-    SSP-RK3 (new, on 1 and 2 cores; the previous fused step; the operator path) and SSP-RK2 (new)."""
+def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
+    """Whole explicit steps + the state scan (what the time loop does per step), cell-steps/s, interleaved with
+    the control: SSP-RK3 and SSP-RK2, new on 1 and 2 threads, previous (BEFORE), and the operator path (RK3)."""
     rows = []
     ko = previous_kernels()
     for n in sizes:
         m = get_model(model, case)
         grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
         U = _moving_state(m, grid, case)
-        calls = {}
-        for label, backend, threads in STAGE_VARIANTS[:3]:
-            sch = Scheme(m, grid, backend=backend, threads=threads)
-            st = make_integrator("explicit", sch)
-            dt = 0.5 * st.dt_allowed(sch.scan(U)[0])
-            calls[label] = (lambda sch=sch, st=st, dt=dt: sch.scan(st.step(U, 1.0, dt)))
-            if label == "fused":
-                calls["previous fused step"] = (lambda sch=sch, dt=dt: previous_step(ko, sch, U, 1.0, dt))
-                rk2 = make_integrator("explicit-rk2", sch)
-                calls["fused SSP-RK2"] = (lambda sch=sch, st=rk2, dt=dt: sch.scan(st.step(U, 1.0, dt)))
-                sch2 = Scheme(m, grid, backend=backend, threads=2)
-                rk2b = make_integrator("explicit-rk2", sch2)
-                calls["fused SSP-RK2, 2 cores"] = (lambda sch=sch2, st=rk2b, dt=dt: sch.scan(st.step(U, 1.0, dt)))
-        best = {k: math.inf for k in calls}
-        for _ in range(rounds):
-            for k, f in calls.items():
-                best[k] = min(best[k], _tmin(f, reps))
+        calls, work = control_calls()
+        one = Scheme(m, grid)
+        dt = 0.5 * make_integrator("explicit", one).dt_allowed(one.scan(U)[0])
+        for integ, tag in (("explicit", "RK3"), ("explicit-rk2", "RK2")):
+            for threads in (1, 2):
+                sch = Scheme(m, grid, threads=threads)
+                st = make_integrator(integ, sch)
+                calls[f"{tag} {threads} thread{'s' if threads > 1 else ''}"] = (
+                    lambda sch=sch, st=st: sch.scan(st.step(U, 1.0, dt)))
+            calls[f"{tag} previous"] = (lambda sch=one, integ=integ: previous_step(ko, sch, U, 1.0, dt, integ))
+        ops = Scheme(m, grid, backend="numba-ops")
+        st_ops = make_integrator("explicit", ops)
+        calls["RK3 operators (old path)"] = (lambda: ops.scan(st_ops.step(U, 1.0, dt)))
+        best = _interleaved(calls, rounds, reps)
+        row = {"model": model, "n": n, "load": load_average(), **_control_row(best, work)}
         sp = {k: n * n / t for k, t in best.items()}
-        rows.append({"model": model, "n": n, "cell_steps_per_s": sp,
-                     "fused_over_previous": sp["fused"] / sp["previous fused step"],
-                     "fused_over_old": sp["fused"] / sp["operators (old path)"],
-                     "two_cores_over_one": sp["fused 2 cores"] / sp["fused"]})
+        row["cell_steps_per_s"] = sp
+        for tag in ("RK3", "RK2"):
+            row[f"{tag}_new_over_previous"] = sp[f"{tag} 1 thread"] / sp[f"{tag} previous"]
+            row[f"{tag}_two_threads_over_one"] = sp[f"{tag} 2 threads"] / sp[f"{tag} 1 thread"]
+        row["RK3_new_over_operators"] = sp["RK3 1 thread"] / sp["RK3 operators (old path)"]
+        rows.append(row)
     return rows
+
+
+LAYER_PROBE = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import numba
+from granconv.case import load_case
+from tests.continuum import bench_continuum as bc
+rows = bc.stage_threads_only(load_case(bc.REF), [int(n) for n in sys.argv[2:]])
+print(json.dumps({"layer": numba.threading_layer(), "rows": rows}))
+"""
+
+
+def stage_threads_only(case, sizes, rounds=3, reps=40):
+    """Model A's fused stage on 1 and 2 threads with the control, interleaved (for `threading_layers`)."""
+    rows = []
+    for n in sizes:
+        m = get_model("A", case)
+        grid = Grid(float(case["derived"]["continuum_width"]), float(case["derived"]["continuum_height"]), n, n)
+        U = _moving_state(m, grid, case)
+        out = np.empty_like(U)
+        calls, work = control_calls()
+        for threads in (1, 2):
+            sch = Scheme(m, grid, threads=threads)
+            calls[f"{threads}"] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
+        best = _interleaved(calls, rounds, reps)
+        row = {"n": n, "load": load_average(), **_control_row(best, work)}
+        row["two_threads_over_one"] = best["1"] / best["2"]
+        rows.append(row)
+    return rows
+
+
+def threading_layers(sizes=(256, 512)):
+    """The 2-thread stage in a new process per numba threading layer: TBB (numba's first choice, the previous
+    route) against OpenMP (the scheme's choice now), each with its own control."""
+    import subprocess
+    import sys
+    out = {}
+    for layer in ("tbb", "omp"):
+        env = dict(os.environ, NUMBA_THREADING_LAYER=layer,
+                   PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+        res = subprocess.run([sys.executable, "-c", LAYER_PROBE, str(ROOT), *map(str, sizes)], env=env,
+                             capture_output=True, text=True)
+        if res.returncode != 0:
+            out[layer] = {"failure": res.stderr.strip().splitlines()[-1][:200] if res.stderr.strip() else "?"}
+            continue
+        out[layer] = json.loads(res.stdout.strip().splitlines()[-1])
+    return out
 
 
 STARTUP = r"""
@@ -436,59 +528,91 @@ def roofline(stage_rows, bw):
              "fused_fraction_of_roofline": r["cell_stages_per_s"]["fused"] / bound} for r in stage_rows]
 
 
+def _control_text(r):
+    return (f"control (compute-bound prange) 2/1 threads {r['control_two_over_one']:.2f}x, load {r['load']}")
+
+
 def print_side_by_side(res):
-    print(f"\nload average {res['machine']['load_before']} -> {res['machine']['load_after']}, "
-          f"triad {res['machine']['triad_GB_s']:.2f} GB/s")
+    mach = res["machine"]
+    print(f"\nload average {mach['load_before']} -> {mach['load_after']}, triad {mach['triad_GB_s']:.2f} GB/s, "
+          f"threading layer {mach['threading_layer']}")
     for r in res["stages"]:
         sp = r["cell_stages_per_s"]
+        extra = (f", fused/old {r['fused_over_old']:.2f}x, fused/numpy {r['fused_over_numpy']:.1f}x"
+                 if "fused_over_old" in r else "")
         print(f"  stage {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
-              + f" | fused/previous {r['fused_over_previous']:.2f}x, fused/old {r['fused_over_old']:.2f}x, "
-              f"fused/numpy {r['fused_over_numpy']:.1f}x, "
-              f"2 cores/1 {r['two_cores_over_one']:.2f}x")
+              + f" | new/previous {r['fused_over_previous']:.2f}x{extra}, 2 threads/1 {r['two_threads_over_one']:.2f}x"
+              f" | {_control_text(r)}")
     for r in res["roofline"]:
         print(f"  roofline {r['model']} {r['n']}²: fused at {100 * r['fused_fraction_of_roofline']:.0f} % of "
               f"{r['roofline_cell_stages_per_s']:.3g} cell-stages/s")
     for r in res["steps"]:
         sp = r["cell_steps_per_s"]
         print(f"  explicit step {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
-              + f" | fused/previous {r['fused_over_previous']:.2f}x, fused/old {r['fused_over_old']:.2f}x, "
-              f"2 cores/1 {r['two_cores_over_one']:.2f}x")
+              + f" | new/previous RK3 {r['RK3_new_over_previous']:.2f}x RK2 {r['RK2_new_over_previous']:.2f}x, "
+              f"2 threads/1 RK3 {r['RK3_two_threads_over_one']:.2f}x RK2 {r['RK2_two_threads_over_one']:.2f}x"
+              f" | {_control_text(r)}")
+    for layer, v in res.get("threading_layers", {}).items():
+        if "rows" not in v:
+            print(f"  layer {layer}: not measured ({v.get('failure')})")
+            continue
+        for r in v["rows"]:
+            print(f"  stage A {r['n']}², new process, layer {v['layer']}: 2 threads/1 {r['two_threads_over_one']:.2f}x"
+                  f" | {_control_text(r)}")
     for k, v in res["startup"].items():
         print(f"  start-up {k}: " + ", ".join(f"{a} {b:.2f}" for a, b in v.items()))
 
 
 def speed_side_by_side(case):
-    """Everything speed, in one interleaved run: stages, steps, 2 cores, roofline, start-up."""
+    """Everything speed, in one interleaved run: stages, steps, 1 vs 2 threads with the control, threading
+    layers, roofline, start-up."""
+    from continuum.fv.kernels_fused import prefer_openmp
+    prefer_openmp()  # as a Scheme on 2 threads does: the control and the stages share one thread pool
     machine = {"cpu_count": os.cpu_count(), "load_before": load_average()}
     bw = triad_bandwidth()
     machine["triad_GB_s"] = bw / 1e9
-    stages = stage_speeds(case, "A") + stage_speeds(case, "B")
+    stages = stage_speeds(case, "A") + stage_speeds(case, "B", sizes=(128, 256))
     steps = step_speeds(case, "A") + step_speeds(case, "B", sizes=(128, 256))
+    machine["threading_layer"] = numba.threading_layer()
+    layers = threading_layers()
     start = {"A": startup("A"), "B": startup("B")}
     machine["load_after"] = load_average()
     res = {"machine": machine, "stages": stages, "roofline": roofline(stages, bw), "steps": steps,
-           "startup": start}
+           "threading_layers": layers, "startup": start}
     print_side_by_side(res)
     return res
 
 
-def test_bench_continuum():
+def _merge_json(part):
+    """docs/bench/continuum.json updated with `part` (the speed and the study sections are written separately)."""
+    old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else {}
+    old.update(part)
+    OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
+    OUT_JSON.write_text(json.dumps(old, indent=2) + "\n")
+
+
+def test_bench_continuum_speed():
+    """The speed section (`-k speed`, about 4 min): stages, steps, 1 vs 2 threads, control, start-up."""
+    t0 = time.perf_counter()
+    res = speed_side_by_side(load_case(REF))
+    res["speed_wall_s"] = time.perf_counter() - t0
+    _merge_json(res)
+
+
+def test_bench_continuum_study():
+    """Integrator study, speed against accuracy, stability map (and their figures)."""
     case = load_case(REF)
     t0 = time.perf_counter()
-    res = speed_side_by_side(case)
     study = integrator_study(case)
     for r in study:
         print(r)
     sa, sa_ref = speed_accuracy(case)
     smap = stability_map(case)
-    res.update({"integrator_study": study, "speed_accuracy": sa, "speed_accuracy_ref": sa_ref,
-                "stability_map": smap, "bench_wall_s": time.perf_counter() - t0})
-    OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
-    OUT_JSON.write_text(json.dumps(res, indent=2) + "\n")
+    _merge_json({"integrator_study": study, "speed_accuracy": sa, "speed_accuracy_ref": sa_ref,
+                 "stability_map": smap, "study_wall_s": time.perf_counter() - t0})
     FIG.mkdir(parents=True, exist_ok=True)
     plot_speed_accuracy(sa, FIG / "continuum_speed_accuracy.png")
     plot_stability_map(smap, FIG / "continuum_stability_map.png")
-    print_side_by_side(res)
     for r in sa:
         print(r)
     for r in smap:

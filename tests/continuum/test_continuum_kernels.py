@@ -215,6 +215,7 @@ def test_relaxation_folded_into_the_last_stage_is_bit_for_bit_the_separate_pass(
     fused, ops = Scheme(model, grid, threads=threads), Scheme(model, grid, backend="numba-ops")
     a, b = fused.relax(U, np.empty_like(U), 0.4, 0.02), ops.relax(U, np.empty_like(U), 0.4, 0.02)
     assert np.max(np.abs(a - b)) <= 1e-15 * np.max(np.abs(b)) and not np.array_equal(a, U)
+    assert np.array_equal(a, Scheme(model, grid).relax(U, np.empty_like(U), 0.4, 0.02))  # bands = one thread
     folded = fused.stage(U, Us, np.empty_like(U), 0.4, 0.02, 1.0, 1.0, 2.0, True, scan=True, relax_after=(0.41, 0.01))
     scan = fused.scan(folded)
     apart = fused.stage(U, Us, np.empty_like(U), 0.4, 0.02, 1.0, 1.0, 2.0, True)
