@@ -181,22 +181,10 @@ def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g):
     SZ, SP = win.shape
     ex = x0 + k0 * dx - xi
     ez = z0 + l0 * dz - zi
+    if kind == 0:  # the fixed window's flat loop over the window's cells
+        return _window_weights(ex, ez, c, w, kind, win.reshape(SZ * SP), ox, oz)
     c2 = c * c
     s = 0.0
-    if kind == 0:
-        flat = win.reshape(SZ * SP)
-        invc = 1.0 / c
-        for j in range(SZ * SP):
-            ddx = ox[j] + ex
-            ddz = oz[j] + ez
-            r2 = ddx * ddx + ddz * ddz
-            q = math.sqrt(r2) * invc
-            omq = 1.0 - q
-            v = (1.0 + 3.0 * q) * omq * omq * omq
-            v = v if r2 < c2 else 0.0
-            flat[j] = v
-            s += v
-        return s
     inv2w2 = 0.5 / (w * w)
     for k in range(SP):
         d = ox[k] + ex
