@@ -38,6 +38,7 @@ from granconv.fields import Grid
 
 from tests.helpers.cg import direct_sum, write_particles
 from tests.helpers.cli import EXAMPLES, ROOT
+from tests.helpers.git_module import module_at
 
 NAMES = ("m", "jx", "jz", "kxx", "kxz", "kzz")
 TARGET = 1e7
@@ -92,18 +93,7 @@ ROUTES = (  # (variant, route, frames at once, threads); "old" is the kernel mod
 
 def previous_depositor():
     """`Depositor` as it was at BEFORE, loaded from git, so the old kernel runs beside the new one."""
-    import importlib.util
-    import tempfile
-    from pathlib import Path
-
-    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:coarse_grain/kernels.py"],
-                          capture_output=True, text=True, check=True).stdout
-    path = Path(tempfile.mkdtemp()) / "kernels_before.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("kernels_before", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.Depositor
+    return module_at(BEFORE, "coarse_grain/kernels.py", "kernels_before").Depositor
 
 
 def _route_fns(grid, w, x, z, a):

@@ -27,6 +27,7 @@ from continuum.fv.timeloop import integrate
 from continuum.fv.scheme import Scheme
 
 from tests.helpers.cli import EXAMPLES
+from tests.helpers.git_module import module_at
 
 ROOT = Path(__file__).resolve().parents[2]
 REF = EXAMPLES / "paper_reference.toml"
@@ -98,17 +99,7 @@ BEFORE = "62cecce"  # main before the OpenMP bands, the vectorised scan and mode
 def previous_kernels():
     """The fused-stage module as it was at BEFORE, loaded from git, so the old path runs beside the new one
     (once per process: it compiles in a new directory)."""
-    import importlib.util
-    import subprocess
-    import tempfile
-    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:continuum/fv/kernels_fused.py"],
-                          capture_output=True, text=True, check=True).stdout
-    path = Path(tempfile.mkdtemp()) / "kernels_fused_before.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("kernels_fused_before", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return module_at(BEFORE, "continuum/fv/kernels_fused.py", "kernels_fused_before")
 
 
 def previous_stage(ko, sch, U0, Us, out, t, dt, a, b, d, scan=False):
