@@ -22,6 +22,7 @@ vorticity.
 """
 from __future__ import annotations
 
+import functools
 import json
 import weakref
 from dataclasses import dataclass, field
@@ -498,16 +499,22 @@ def velocity(rho: np.ndarray, j: np.ndarray, floor: float) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def _sine_basis(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The DST-II matrix S[k, m] = sin(π(k+1)(2m+1)/2n) and its inverse Sᵀ·diag(2/n, ..., 2/n, 1/n).
+    """The DST-II matrix S[k, m] = sin(π(k+1)(2m+1)/2n) and its inverse Sᵀ·diag(2/n, ..., 2/n, 1/n), read-only.
 
     Dense products stand in for scipy.fft's dstn/idstn (round-off agreement, tested): no scipy import
-    (0.16 s) for every solve, at O(n³) that stays below a few ms for the grids in use (n ≤ 512)."""
+    (0.16 s) for every solve, at O(n³) that stays below a few ms for the grids in use (n ≤ 512). Cached per
+    n: the roll finder's noise draws call `stream_function` again and again on one grid, and building the
+    two bases was 38 % of a call at 169 × 254."""
     k, m = np.arange(n)[:, None], np.arange(n)[None, :]
     S = np.sin(np.pi * (k + 1) * (2 * m + 1) / (2 * n))
     d = np.full(n, 2.0 / n)
     d[-1] = 1.0 / n
-    return S, S.T * d[None, :]
+    inv = S.T * d[None, :]
+    S.setflags(write=False)
+    inv.setflags(write=False)
+    return S, inv
 
 
 def stream_function(jx: np.ndarray, jz: np.ndarray, grid: Grid) -> tuple[np.ndarray, float]:
