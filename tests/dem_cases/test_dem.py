@@ -268,8 +268,12 @@ def _start_and_kill(case: Path, out: Path, ready) -> None:
 
 
 def _vibrating(dem: Path) -> bool:
-    log = dem / "log.liggghts"
-    return log.is_file() and "GRANCONV_STAGE vibrate" in log.read_text(errors="replace")
+    """The log says vibration has begun (a log replaced between segments reads as "not yet", not an error:
+    the poll can find the file and lose it before it reads it)."""
+    try:
+        return "GRANCONV_STAGE vibrate" in (dem / "log.liggghts").read_text(errors="replace")
+    except FileNotFoundError:
+        return False
 
 
 def _settling(dem: Path) -> bool:
