@@ -20,7 +20,8 @@ import sys
 from pathlib import Path
 
 METRICS = [("C_n_rolls_in_bed", "rolls in the bed"), ("C_senses", "senses"),
-           ("C_height_over_bed", "strongest roll height / bed height"), ("C_strength_max", r"circulation max \|ψ\|"),
+           ("C_strongest_height_over_bed", "strongest roll height / bed height"),
+           ("C_height_over_bed", "mean in-bed roll height / bed height"), ("C_strength_max", r"circulation max \|ψ\|"),
            ("C_flow_left_wall", "left wall"), ("C_flow_middle", "middle"), ("C_flow_right_wall", "right wall"),
            ("C_rel_rms_rho_mean", "rel. rms error of cycle-mean ρ"), ("C_rel_rms_T_g_mean", "rel. rms error of cycle-mean T_g"),
            ("C_verdict", "verdict")]
@@ -52,9 +53,21 @@ def solve_and_compare(case_dir: Path, run: Path, nx: int, nz: int, max_cycles: i
     if c.returncode != 0:
         return {"grid": f"{nx}x{nz}", "failed": (c.stderr.strip().splitlines() or ["?"])[-1]}
     row = next(csv.DictReader(open(run / "compare.csv")))
+    row.update(strongest_heights(json.loads((run / "compare.json").read_text())))
     stats = json.loads(_attr(run / "solution_C.h5", "stats_json"))
     return {"grid": f"{nx}x{nz}", "row": row, "periods": int(_attr(run / "solution_C.h5", "periods")),
             "convergence": row.get("C_convergence"), "steps": stats.get("steps"), "wall_s": stats.get("wall_s")}
+
+
+def strongest_heights(result: dict) -> dict:
+    """{who}_strongest_height_over_bed: the height of the strongest in-bed roll (compare's csv gives only the
+    mean over the in-bed rolls), for the DEM and every model in a compare.json."""
+    out = {}
+    for who, rolls in result["rolls"].items():
+        inbed = [r for r in rolls["rolls"] if r.get("in_bed", True)]
+        top = max(inbed, key=lambda r: r["strength"], default=None)
+        out[f"{who}_strongest_height_over_bed"] = str(top["height_over_bed"]) if top else ""
+    return out
 
 
 def _attr(path: Path, name: str) -> str:
