@@ -144,44 +144,27 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
     The window starts at the particle's first cell within the cut-off and is as wide as any
     particle's stencil can be (floor(2c/dx) + 1), so one flat, vectorisable loop computes its
     weights (cells past the cut-off get 0) and the accumulation rows have one length.
-    ox, oz: (SZ·SX,) cell-centre offsets (k + ½)dx, (l + ½)dz of the window's cells. A particle
-    whose window leaves the padded grid goes through `_deposit` (clipped stencil).
+    ox, oz: (SZ·SX,) cell-centre offsets (k + ½)dx, (l + ½)dz of the window's cells. The particle
+    loop is `_deposit_stencils`'s, with the per-cell weights for either kernel (not separable).
     """
-    NZ = out.shape[1]
-    NX = out.shape[2]
-    SZ = win.shape[0]
-    SX = win.shape[1]
-    flat = win.reshape(SZ * SX)
-    dA = dx * dz
-    for i in range(i0, i1):
-        xi = px[i]
-        zi = pz[i]
-        k0 = int(math.ceil((xi - c - x0) / dx - 0.5))
-        l0 = int(math.ceil((zi - c - z0) / dz - 0.5))
-        if k0 < 0 or l0 < 0 or k0 + SX > NX or l0 + SZ > NZ:
-            _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
-            continue
-        s = _window_weights(x0 + k0 * dx - xi, z0 + l0 * dz - zi, c, w, kind, flat, ox, oz)
-        if s <= 0.0:
-            continue
-        _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SX)
+    _deposit_stencils(px, pz, a, out, x0, z0, dx, dz, c, w, kind, False, ox, oz, win, np.empty((4, 1)), buf, i0, i1)
 
 
 ROW = 8  # the row kernel's windows are a multiple of 8 cells wide: whole vectors, no scalar tail
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)
-def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g):
+def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, ox, oz, g):
     """win[l, k] = φ(cell (l0 + l, k0 + k) − particle), 0 at and past the cut-off; returns Σ win.
 
-    Lucy: one flat loop over the window (a square root per cell). Gaussian: separable,
-    exp(−Δx²/2w²)·exp(−Δz²/2w²) from one row and one column of factors (no exp per cell).
+    Lucy (or not `separable`): one flat loop over the window (a square root or exp per cell). Gaussian and
+    separable: exp(−Δx²/2w²)·exp(−Δz²/2w²) from one row and one column of factors (no exp per cell).
     ox, oz: the window's cell-centre offsets, flat (SZ·SP,); g: (4, max(SZ, SP)) scratch.
     """
     SZ, SP = win.shape
     ex = x0 + k0 * dx - xi
     ez = z0 + l0 * dz - zi
-    if kind == 0:  # the fixed window's flat loop over the window's cells
+    if kind == 0 or not separable:  # the fixed window's flat loop over the window's cells
         return _window_weights(ex, ez, c, w, kind, win.reshape(SZ * SP), ox, oz)
     c2 = c * c
     s = 0.0
@@ -210,9 +193,15 @@ def _deposit_rows(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, bu
     """`_deposit` for particles i0..i1, each through a window of win.shape = (SZ, SP) cells.
 
     SP is the widest stencil rounded up to a multiple of ROW, so every accumulation row is
-    whole vectors (the cells past the cut-off get weight 0). A particle whose window leaves
-    the padded grid goes through `_deposit` (clipped stencil).
+    whole vectors (the cells past the cut-off get weight 0); the Gaussian's weights are separable.
     """
+    _deposit_stencils(px, pz, a, out, x0, z0, dx, dz, c, w, kind, True, ox, oz, win, g, buf, i0, i1)
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _deposit_stencils(px, pz, a, out, x0, z0, dx, dz, c, w, kind, separable, ox, oz, win, g, buf, i0, i1):
+    """The particle loop of both window routes: each particle's weights on its window (`_row_weights`),
+    then accumulated; a particle whose window leaves the padded grid goes through `_deposit` (clipped)."""
     NZ = out.shape[1]
     NX = out.shape[2]
     SZ, SP = win.shape
@@ -225,7 +214,7 @@ def _deposit_rows(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, g, bu
         if k0 < 0 or l0 < 0 or k0 + SP > NX or l0 + SZ > NZ:
             _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
             continue
-        s = _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+        s = _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, ox, oz, g)
         if s <= 0.0:
             continue
         _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SP)

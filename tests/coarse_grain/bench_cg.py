@@ -175,7 +175,7 @@ def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, rows, ox, oz, win, g):
         k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
         l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
         if rows:
-            s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, win, ox, oz, g)
+            s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, True, win, ox, oz, g)
         else:
             s += _window_weights(x0 + k0 * dx - px[i], z0 + l0 * dz - pz[i], c, w, kind, flat, ox, oz)
     return s
