@@ -20,9 +20,9 @@ def _finite(x) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x)
 
 
-def mean_and_error(values, own_errors=()) -> dict:
+def mean_and_error(values, own_errors=(), own_kind: str = "roll finder") -> dict:
     """Mean, standard error over seeds (std/sqrt(n), ddof = 1) and the count of finite values;
-    a single value keeps its own error bar when it has one."""
+    a single value keeps its own error bar when it has one (of kind `own_kind`)."""
     v = np.array([x for x in values if _finite(x)], float)
     if v.size == 0:
         return {"mean": None, "err": None, "n": 0, "error_kind": None}
@@ -31,12 +31,14 @@ def mean_and_error(values, own_errors=()) -> dict:
                 "error_kind": "seed-to-seed"}
     own = [e for e in own_errors if _finite(e)]
     return {"mean": float(v[0]), "err": float(own[0]) if own else None, "n": 1,
-            "error_kind": "roll finder" if own else None}
+            "error_kind": own_kind if own else None}
 
 
 def summarise_source(records: list[dict], src: str) -> dict:
     rows = [r[src] for r in records if src in r]
-    out = {k: mean_and_error([row.get(k) for row in rows], [row.get(f"{k}_err") for row in rows]) for k in NUMERIC}
+    out = {k: mean_and_error([row.get(k) for row in rows], [row.get(f"{k}_err") for row in rows],
+                             "roll finder + two-grid" if any(row.get(f"{k}_grid_err") is not None for row in rows)
+                             else "roll finder") for k in NUMERIC}
     mids = [row.get("middle") for row in rows]
     out["middle"] = {d: mids.count(d) for d in sorted(set(m for m in mids if m))}
     if src not in ("dem", "dem_combined"):

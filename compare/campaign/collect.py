@@ -7,10 +7,17 @@ finder compare uses), so the DEM error bars are seed-to-seed; the models come fr
 compare.json against the seeds' combined fields, one record per case (seed = None), with the
 roll finder's own error bars. DEM records are written as soon as a seed's fields exist: the
 campaign is DEM first, the models follow when their stages have run.
+
+Grid error: where a case directory holds `grid_check_<model>/compare.json` (the same bed solved and
+compared on the grid coarsened by 2; studies/campaign/model_c.py --grid-check), the model's roll
+metrics carry the two-grid error |f_h − f_2h| (Roache's grid convergence index with safety factor 3 and
+formal order 2: 3|f_h − f_2h|/(2² − 1)) as `<metric>_grid_err`, added in quadrature to `<metric>_err`.
+Without it a solution's error bar is the roll finder's alone (the periodic residual).
 """
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from granconv.case import case_config, load_case, units_of
@@ -23,6 +30,9 @@ from compare.comparison.summary import finite_mean
 from compare.campaign.profiles import flow_profile
 
 SOURCES = ("dem", "A", "B", "C")  # C: when the sweep solves it
+GRID_CHECKED = ("circulation", "strongest_height_over_bed", "strongest_wall_distance_over_width",
+                "strongest_strength", "mean_height_over_bed", "mean_wall_distance_over_width")
+GRID_CHECK_PREFIX = "grid_check_"
 
 
 def group_key(case: dict) -> str:
@@ -107,7 +117,7 @@ def seeded_records(case_dir: Path, case: dict, result: dict | None) -> list[dict
     if result is not None or fits:
         rec = {**_case_fields(case, case_dir), "seed": None, "combined": True, "fits": fits}
         result = result or {}
-        rec.update(_model_metrics(result))
+        rec.update(_model_metrics(result, case_dir))
         rr = result.get("rolls", {}).get("dem")
         if rr is not None:
             rec["dem_combined"] = roll_metrics(rr)
@@ -136,13 +146,33 @@ def fit_summary(case_dir: Path, model: str) -> dict | None:
             "message": str(rec.get("message") or method.get("message") or "")}
 
 
-def _model_metrics(result: dict) -> dict:
+def _model_metrics(result: dict, case_dir: Path | None = None) -> dict:
     rec = {}
     for src in SOURCES[1:]:
         rr = result.get("rolls", {}).get(src)
         if rr is not None:
             rec[src] = {**roll_metrics(rr), **solution_flags(result, src)}
+            coarse = _compare_json(case_dir / f"{GRID_CHECK_PREFIX}{src}") if case_dir is not None else None
+            if coarse is not None and coarse.get("rolls", {}).get(src) is not None:
+                rec[src].update(with_grid_error(rec[src], roll_metrics(coarse["rolls"][src]), coarse, src))
     return rec
+
+
+def with_grid_error(fine: dict, coarse: dict, coarse_result: dict, src: str) -> dict:
+    """`<metric>_grid_err` = |fine − coarse| for the GRID_CHECKED metrics, added in quadrature to
+    `<metric>_err`; a metric the coarse grid lacks (no roll there) gets no grid error (None)."""
+    out = {"grid_check": {"coarse_n_rolls": coarse["n_rolls"], "coarse_middle": coarse["middle"],
+                          "coarse_converged": (coarse_result.get("convergence") or {}).get(src, {}).get("converged")}}
+    for k in GRID_CHECKED:
+        f, c = fine.get(k), coarse.get(k)
+        if not (isinstance(f, (int, float)) and isinstance(c, (int, float))):
+            out[f"{k}_grid_err"] = None
+            continue
+        g = abs(f - c)
+        own = fine.get(f"{k}_err")
+        out[f"{k}_grid_err"] = g
+        out[f"{k}_err"] = math.hypot(own, g) if isinstance(own, (int, float)) and math.isfinite(own) else g
+    return out
 
 
 def case_records(case_dir: Path) -> list[dict]:
@@ -157,7 +187,7 @@ def case_records(case_dir: Path) -> list[dict]:
     rr = result.get("rolls", {}).get("dem")
     if rr is not None:
         rec["dem"] = roll_metrics(rr)
-    rec.update(_model_metrics(result))
+    rec.update(_model_metrics(result, case_dir))
     return [rec]
 
 
@@ -168,7 +198,9 @@ def collect(sweep_dirs) -> list[dict]:
         if not d.is_dir():
             raise InputError(f"campaign: {d} is not a directory")
         for case_toml in sorted(d.rglob("case.toml")):
-            if case_toml.parent.name.startswith("seed_") and (case_toml.parent.parent / "case.toml").is_file():
-                continue  # a seed of a seeded case: read with its case
+            parent = case_toml.parent
+            if (parent.name.startswith("seed_") or parent.name.startswith(GRID_CHECK_PREFIX)) \
+                    and (parent.parent / "case.toml").is_file():
+                continue  # a seed or the coarse-grid check of a case: read with its case
             out.extend(case_records(case_toml.parent))
     return out

@@ -7,7 +7,11 @@
 Model C has no fitted constants, so it needs no fit and reads nothing but the case; it is solved on the
 bed's own coarse-graining grid (cg.nx × cg.nz: the DEM's cells, no regridding, 3× cheaper than the
 continuum grid; finer in z where the initial bed's hydrostatic scale height needs it, the nz the solver
-names in its refusal, as for the low-Γ beds), converging to a periodic or stationary state or stopping at `--max-cycles`. Resumable:
+names in its refusal, as for the low-Γ beds), converging to a periodic or stationary state or stopping at `--max-cycles`.
+`--grid-check` also solves and compares each bed on the grid coarsened by 2 (ceil(nx/2) × ceil(nz/2)) in
+`<bed>/grid_check_C/` (the case copied, the fields and seeds linked): the campaign then adds the two-grid
+error |f_h − f_2h| (Roache's grid convergence index, safety factor 3, formal order 2) to model C's error
+bars (compare/campaign/collect.py). Resumable:
 the stages skip an up-to-date solution or comparison. A bed whose solve fails (the solver says where,
 when and which limit) is listed and left without a model-C comparison; the campaign reports it so.
 """
@@ -48,7 +52,30 @@ def solve_c(case_dir: Path, nx: int, nz: int, max_cycles: int) -> tuple[subproce
     return p, nz
 
 
-def solve_and_compare(case_dir: Path, max_cycles: int) -> str:
+def grid_check_dir(case_dir: Path) -> Path:
+    """`<bed>/grid_check_C/`: the bed's case.toml copied, its fields.h5 and seed directories linked."""
+    run = case_dir / "grid_check_C"
+    run.mkdir(exist_ok=True)
+    if not (run / "case.toml").exists():
+        (run / "case.toml").write_text((case_dir / "case.toml").read_text())
+    for item in [case_dir / "fields.h5", *sorted(case_dir.glob("seed_*"))]:
+        if not (run / item.name).exists():
+            (run / item.name).symlink_to(item.resolve())
+    return run
+
+
+def grid_check(case_dir: Path, nx: int, nz: int, max_cycles: int) -> str:
+    """Solve and compare C on the grid coarsened by 2 (nz no finer than the solver's scale-height floor)."""
+    run = grid_check_dir(case_dir)
+    p, nz2 = solve_c(run, -(-nx // 2), -(-nz // 2), max_cycles)
+    if p.returncode != 0:
+        return f"grid check failed: {p.stderr.strip().splitlines()[-1:]}"
+    c = granconv("compare", str(run))
+    append_log(run / "logs" / "compare.log", c)
+    return f"grid check on {-(-nx // 2)}×{nz2}: compare exit {c.returncode}"
+
+
+def solve_and_compare(case_dir: Path, max_cycles: int, check: bool = False) -> str:
     """One bed: solve C on its cg grid, then compare every model solved there. One summary line."""
     case = load_case(case_dir / "case.toml")
     nx, nz = case["derived"]["cg_nx"], case["derived"]["cg_nz"]
@@ -59,7 +86,9 @@ def solve_and_compare(case_dir: Path, max_cycles: int) -> str:
     c = granconv("compare", str(case_dir))
     append_log(case_dir / "logs" / "compare.log", c)
     last = (p.stdout + p.stderr).strip().splitlines()[-1:]
-    return f"{case_dir.name}: solved C on {nx}×{nz} in {time.time() - t0:.0f} s ({last}); compare exit {c.returncode}"
+    extra = f"; {grid_check(case_dir, nx, nz, max_cycles)}" if check else ""
+    return (f"{case_dir.name}: solved C on {nx}×{nz} in {time.time() - t0:.0f} s ({last}); compare exit {c.returncode}"
+            + extra)
 
 
 def main(argv=None) -> int:
@@ -68,11 +97,12 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=60)
     ap.add_argument("--beds", nargs="*", default=[], help="only beds whose directory name contains one of these")
+    ap.add_argument("--grid-check", action="store_true", help="also solve and compare on the grid coarsened by 2")
     a = ap.parse_args(argv)
     beds = [d for r in a.runs for d in sorted(r.iterdir()) if (d / "case.toml").is_file() and (d / "fields.h5").is_file()
             and (not a.beds or any(b in d.name for b in a.beds))]
     with ThreadPoolExecutor(a.jobs) as pool:
-        for line in pool.map(lambda d: solve_and_compare(d, a.max_cycles), beds):
+        for line in pool.map(lambda d: solve_and_compare(d, a.max_cycles, a.grid_check), beds):
             print(line, flush=True)
     return 0
 

@@ -170,3 +170,32 @@ def test_unusable_fits_make_the_models_not_judged_and_test_their_constants(tmp_p
     const = next(r for k, r in rows.items() if k.startswith("one set of constants"))
     assert math.isclose(const["A"]["value"], 2.0) and const["A"]["z"] > 20
     assert "varies beyond its error bars" in const["A"]["reading"]
+
+
+def test_a_coarse_grid_check_adds_the_two_grid_error_to_a_models_error_bars(tmp_path):
+    """`<case>/grid_check_C/compare.json` (the bed on the grid coarsened by 2): model C's metrics carry
+    |f_h − f_2h| in quadrature with the roll finder's error; the check directory is not a case of its own."""
+    from compare.campaign.collect import collect
+    from compare.campaign.aggregate import aggregate
+
+    width, bed = 30.0, 20.0
+    root = tmp_path / "sweep"
+    write_case(root, "square", 3.0, width, 10, 1, rolls(width, bed, 0.6, 0.2), None, None)
+    d = root / "square"
+    fine = {"dem": rolls(width, bed, 0.6, 0.2), "C": rolls(width, bed, 0.8, 0.9) | {"psi_err_median": 1e-6}}
+    (d / "compare.json").write_text(json.dumps({"rolls": fine, "fits": {}}))
+    [g0] = aggregate(collect([root]))
+    assert g0["C"]["circulation"]["error_kind"] == "roll finder" and math.isclose(g0["C"]["circulation"]["err"], 1e-6)
+    check = d / "grid_check_C"
+    check.mkdir()
+    (check / "case.toml").write_text((d / "case.toml").read_text())
+    coarse = {"dem": rolls(width, bed, 0.6, 0.2), "C": rolls(width, bed, 0.7, 0.6) | {"psi_err_median": 1e-6}}
+    (check / "compare.json").write_text(json.dumps({"rolls": coarse, "fits": {}}))
+    records = collect([root])
+    assert len(records) == 1                                   # the check is read with its case
+    [g] = aggregate(records)
+    circ, height = g["C"]["circulation"], g["C"]["strongest_height_over_bed"]
+    assert circ["error_kind"] == "roll finder + two-grid"
+    assert math.isclose(circ["mean"], 0.9) and math.isclose(circ["err"], math.hypot(1e-6, 0.3))
+    assert math.isclose(height["err"], 0.1, rel_tol=1e-9)      # 0.8 − 0.7 of the bed
+    assert g["dem"]["circulation"]["error_kind"] != "roll finder + two-grid"
