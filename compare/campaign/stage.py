@@ -7,7 +7,8 @@ Reads the compare.json of every case directory under the sweep directories (case
 running are left out and counted), groups the seeds of each case, and writes to OUT:
 summary.json (the record: groups, onset fit, verdict table, what was missing), cases.csv (one
 row per case and seed), verdicts.md and cases.md (for the README), the figures and campaign.html.
-Every file read (case.toml, compare.json, fit_X.json, fields.h5 of each seed) is an upstream artifact; the lifecycle (`granconv.stage`) hashes, skips,
+Every file read (case.toml, compare.json, fit_X.json, fields.h5 of each seed, grid_check_X/compare.json) is an
+upstream artifact; the lifecycle (`granconv.stage`) hashes, skips,
 sets aside and writes atomically.
 """
 from __future__ import annotations
@@ -25,7 +26,7 @@ from compare.campaign.collect import SOURCES, collect
 from compare.campaign.onset import fit_onset, fit_onset_measured
 from compare.campaign.verdicts import verdict_table
 
-CAMPAIGN_VERSION = 3
+CAMPAIGN_VERSION = 4  # 4: a model's error bars add the two-grid error where a grid check exists
 MIN_ONSET_GAMMAS = 5
 
 
@@ -109,7 +110,8 @@ def figures_png(aspect: list[dict], gamma_series: list[dict], onset: dict | None
     return out
 
 
-READS = ("case.toml", "compare.json", "fields.h5", "fit_*.json", "seed_*/case.toml", "seed_*/fields.h5")
+READS = ("case.toml", "compare.json", "fields.h5", "fit_*.json", "seed_*/case.toml", "seed_*/fields.h5",
+         "grid_check_*/compare.json")
 
 
 def campaign_upstream(records: list[dict]) -> dict[str, Path]:

@@ -199,3 +199,19 @@ def test_a_coarse_grid_check_adds_the_two_grid_error_to_a_models_error_bars(tmp_
     assert math.isclose(circ["mean"], 0.9) and math.isclose(circ["err"], math.hypot(1e-6, 0.3))
     assert math.isclose(height["err"], 0.1, rel_tol=1e-9)      # 0.8 − 0.7 of the bed
     assert g["dem"]["circulation"]["error_kind"] != "roll finder + two-grid"
+
+
+def test_a_new_grid_check_makes_the_campaign_out_of_date(tmp_path):
+    """The campaign stage hashes the grid checks it reads: adding one is not skipped as up to date."""
+    from compare.campaign.stage import campaign_upstream
+    from compare.campaign.collect import collect
+
+    width, bed = 30.0, 20.0
+    root = tmp_path / "sweep"
+    write_case(root, "square", 3.0, width, 10, 1, rolls(width, bed, 0.6, 0.2), rolls(width, bed, 0.7, 0.3), None)
+    before = campaign_upstream(collect([root]))
+    check = root / "square" / "grid_check_C"
+    check.mkdir()
+    (check / "compare.json").write_text(json.dumps({"rolls": {}, "fits": {}}))
+    after = campaign_upstream(collect([root]))
+    assert check / "compare.json" in after.values() and check / "compare.json" not in before.values()
