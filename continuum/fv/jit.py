@@ -1,5 +1,9 @@
 """How the kernels receive a model's pressure law: a numba dispatcher that the disk cache can key.
 
+A model file declares its laws with `continuum.models.base.law`: plain Python functions, so that
+reading a case imports no numba: a kernel compiles its own copy of a law here (`kernel_eos`), and a
+law called from Python compiles itself on its first call.
+
 The kernels take the law `eos(rho, p) -> (P, c²)` as an ARGUMENT, so one kernel source serves
 every model file without edits; numba specialises the kernel per law and inlines the law.
 Two things stand in the way, and `kernel_eos` removes both:
@@ -68,8 +72,9 @@ class _TypedOnce(CPUDispatcher):
 
 
 def kernel_eos(eos):
-    """The kernels' copy of a pressure law (a Python function or a numba dispatcher), keyed stably."""
-    py_func = eos.py_func if isinstance(eos, Dispatcher) else eos
+    """The kernels' copy of a pressure law (a model's `@law`, a numba dispatcher or a Python function),
+    keyed stably."""
+    py_func = getattr(eos, "py_func", eos)
     jitted = _FOR_KERNELS.get(py_func)
     if jitted is None:
         jitted = numba.njit(error_model="numpy")(py_func)

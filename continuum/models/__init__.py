@@ -1,12 +1,12 @@
 """The continuum models: each is ONE file `continuum/models/<name>.py`, found by scanning this package.
 
-A model file is pure data plus small numba functions (importable without the solver):
+A model file is pure data plus small laws (importable without the solver, and without numba):
 
     NAME = "A"                      # the model's name on the command line (solution_A.h5, fit_A.json)
     SECTION = "continuum"           # the case table holding its parameters
     TITLE = "..."                   # one line for reports
     PARAMETERS = {"T": parameter(10.0, 0.0, 1e6, units=..., doc=..., fitted=True, role="pressure"), ...}
-    @numba.njit(cache=True)
+    @law                            # continuum.models.base.law: numba-compiled (cache=True) on first use
     def eos(rho, params): ...       # -> (P, c²); params = eos_parameters(values), a float64 array
     def eos_parameters(values): ... # parameter values (dict) -> that array
     def viscosity(values): ...      # -> (ν, χ) of ν[∇²v + χ∇(∇·v)]
@@ -19,10 +19,10 @@ A model file is pure data plus small numba functions (importable without the sol
     def rest_acceleration(rho, values, gamma)   # default body_force(0, gamma)[1]
     def grid_criterion(model, grid, periodic_x, key_prefix)  # default: one cell per Stokes layer
     def resolution(model, width, height)  # the grid of `--grid auto` (default: one cell per Stokes layer)
-    relaxation (model B): relax(rho, vz, t, h, params) (numba, in place), relax_parameters(values, gamma),
+    relaxation (model B): relax(rho, vz, t, h, params) (a law, in place), relax_parameters(values, gamma),
                           relaxation_velocity(rho, params) = V0(ρ) of the target V0(ρ)(−1 + Γ sin t)
     energy equation (model C): ENERGY = True; eos(rho, T, params) -> (P, c²) instead, and
-                          transport, cooling, wall_loss, pressure_slope (numba, of rho, T, params),
+                          transport, cooling, wall_loss, pressure_slope (laws of rho, T, params),
                           initial_temperature(values), temperature_floor(values) (see continuum.models.base)
 
 Adding a model is one new file here — nothing else is edited: the case schema, the solver,

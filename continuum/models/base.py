@@ -28,17 +28,58 @@ mass (E = ρ(T + e_c + |v|²/2); the work of a barotropic pressure P_c with de_c
 e_c, not T); without it e_c = 0. It must take arrays as well as numbers (branch-free numpy).
 
 `DeclaredModel(declaration, case)` is that object for a model file `continuum/models/<name>.py`
-(see `continuum.models` for what a declaration holds).
+(see `continuum.models` for what a declaration holds). A model file declares its numba laws with
+`@law` (below): plain Python until first used, so that reading a case never imports numba.
 """
 from __future__ import annotations
 
+import functools
 import math
 
-import numba
 import numpy as np
 
 from granconv.errors import InputError
 from granconv.schema import check_value
+
+
+class Law:
+    """A model's law: a plain Python function, compiled by numba (`njit(cache=True)`) on first use.
+
+    Importing numba costs ~0.7 s of CPU a process; with `@law` a process that only reads a case, checks
+    input or prints help never pays it. The first call from Python compiles (or loads from the disk
+    cache) `dispatcher`; a kernel takes the law as an argument (`continuum.fv.jit.kernel_eos` compiles
+    its own copy of `py_func`), and a law that calls another law is typed through `_numba_type_`
+    (numba asks an unknown global for it), so laws call laws as numba dispatchers do.
+    """
+
+    def __init__(self, py_func):
+        self.py_func = py_func
+        self._dispatcher = None
+        functools.update_wrapper(self, py_func)
+
+    @property
+    def dispatcher(self):
+        """The law compiled by numba with the disk cache (made once, on first use)."""
+        if self._dispatcher is None:
+            import numba
+
+            self._dispatcher = numba.njit(cache=True)(self.py_func)
+        return self._dispatcher
+
+    @property
+    def _numba_type_(self):
+        return self.dispatcher._numba_type_
+
+    def __call__(self, *args):
+        return self.dispatcher(*args)
+
+    def __repr__(self):
+        return f"<law {self.py_func.__module__}.{self.py_func.__qualname__}>"
+
+
+def law(py_func) -> Law:
+    """Declare a model's numba law (see `Law`): `@law` above a function of floats and arrays."""
+    return Law(py_func)
 
 
 class ModelBase:
@@ -139,7 +180,7 @@ def parameter_values(decl, case: dict) -> dict:
     return checked_values(decl, resolve(values, case) if resolve else values)
 
 
-@numba.njit(cache=True)
+@law
 def no_cold_energy(rho, p):
     """e_c = 0: all of the internal energy is thermal (a model without `cold_energy`)."""
     return 0.0 * rho

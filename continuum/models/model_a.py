@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from granconv.errors import InputError
 from granconv.schema import parameter, invalid
+
+from continuum.models.base import law
 
 NAME = "A"
 SECTION = "continuum"
@@ -30,7 +31,7 @@ PARAMETERS = {
 }
 
 
-@numba.njit(cache=True)
+@law
 def eos(rho, params):
     """P = T ρ / (1 − b ρ), c² = dP/dρ = T / (1 − b ρ)²  (params = [T, b])."""
     q = 1.0 / (1.0 - params[1] * rho)

@@ -27,12 +27,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from granconv.errors import InputError
 from granconv.schema import parameter
 
+from continuum.models.base import law
 from continuum.models.model_a import eos  # P = c0² ρ is model A's law with T = c0², b = 0
 
 NAME = "B"
@@ -72,7 +72,7 @@ def relax_parameters(values: dict, gamma: float) -> np.ndarray:
     return np.array([values["tau"], gamma, values["rho_c"], values["beta"]], dtype=np.float64)
 
 
-@numba.njit(cache=True)
+@law
 def relaxation_velocity(rho, params):
     """V0(ρ) = max(ρc − ρ, 0)^β, scalar or array; exactly 0 at and above ρc. β = 1/2, 1 skip the general power."""
     d = np.maximum(params[2] - rho, 0.0)
@@ -84,7 +84,7 @@ def relaxation_velocity(rho, params):
     return d**beta
 
 
-@numba.njit(cache=True)
+@law
 def relax_factors(t, h, tau, gamma):
     """(a, gain) with vz(t+h) = a vz(t) + V0 gain the exact solution at frozen ρ.
 
@@ -105,7 +105,7 @@ def relax_factors(t, h, tau, gamma):
     return a, -one_minus_a + gamma * (dyp + one_minus_a * yp0)
 
 
-@numba.njit(cache=True)
+@law
 def relax(rho, vz, t, h, params):
     """Exact update of vz (2D, in place) over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ.
 

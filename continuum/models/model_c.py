@@ -73,11 +73,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from granconv.errors import InputError
 from granconv.schema import parameter
+
+from continuum.models.base import law
 
 NU_F, NU_C = 0.69, 0.82  # disks: freezing and random close packing (Torquato 1995)
 NAME = "C"
@@ -205,14 +206,14 @@ def temperature_floor(values: dict) -> float:
     return 1e-6 * values["T_initial"]
 
 
-@numba.njit(cache=True)
+@law
 def soft_gap(T, p):
     """Δν_T = 2ν_J·δ_T/d, δ_T/d = ((5π/16) T/K)^{2/5}: the Hertz overlap of a collision at relative normal
     speed² 2T, as a compression of the packing (affine, δ/d = Δν/2ν_J); 0 for rigid grains (1/K = 0)."""
     return 2.0 * p[NUJ] * (5.0 * math.pi / 16.0 * np.maximum(T, 0.0) * p[IKC]) ** 0.4
 
 
-@numba.njit(cache=True)
+@law
 def contact_value(nu, T, p):
     """(g0, ∂g0/∂ν, T ∂g0/∂T): Henderson's H(ν) up to ν_f, then Torquato's pole at the slab's ν_J, softened by
     the collisional overlap h = `soft_gap`: H(ν_f)·D(ν_f)/D(ν), D = h + (d + √(d² + h²))/2, d = ν_J − ν,
@@ -237,13 +238,13 @@ def contact_value(nu, T, p):
     return g, slope, t_slope
 
 
-@numba.njit(cache=True)
+@law
 def g0(nu, T, p):
     """Contact value of the grains (see `contact_value`)."""
     return contact_value(nu, T, p)[0]
 
 
-@numba.njit(cache=True)
+@law
 def contact_pressure(rho, p):
     """(P_c, dP_c/dρ): the elastic pressure of jammed Hertz grains, P_c = (Z_J/π) K ρ x^{3/2},
     x = max(ν − ν_J, 0)/(2ν_J) (the affine overlap δ/d of the compressed slab; see the module notes)."""
@@ -253,7 +254,7 @@ def contact_pressure(rho, p):
     return a * rho * x * s, a * (x * s + 1.5 * rho * s * p[KNU] / (2.0 * p[NUJ]))
 
 
-@numba.njit(cache=True)
+@law
 def cold_energy(rho, p):
     """Elastic energy per unit mass e_c(ρ) = ∫ P_c/ρ² dρ from ν_J: with A = (Z_J/π)K, x as `contact_pressure`,
     e_c = A[(2/3)x^{3/2} − √x + arctan(√(2x))/√2] = 2A x^{5/2} Σ_k (−2x)^k/(k + 5/2) (the series below X_SERIES)."""
@@ -272,7 +273,7 @@ def cold_energy(rho, p):
     return use * series + (1.0 - use) * closed
 
 
-@numba.njit(cache=True)
+@law
 def pressure_slope(rho, T, p):
     """∂P/∂ρ at fixed T = T[Z + (1 + e)ν(g0 + ν ∂g0/∂ν)] + dP_c/dρ, Z = 1 + (1 + e)ν g0."""
     nu = p[KNU] * rho
@@ -281,7 +282,7 @@ def pressure_slope(rho, T, p):
     return T * (z + (1.0 + p[E]) * nu * (g + nu * gn)) + contact_pressure(rho, p)[1]
 
 
-@numba.njit(cache=True)
+@law
 def eos(rho, T, p):
     """(P, c²): P = ρT[1 + (1 + e)ν g0(ν, T)] + P_c(ρ); c² = ∂P/∂ρ|_T + T Z(Z + T ∂Z/∂T), the adiabatic
     sound speed of e = T + e_c(ρ) (along a path dT = (P − P_c)dρ/ρ², as the energy equation has it)."""
@@ -294,7 +295,7 @@ def eos(rho, T, p):
     return rho * T * z + pc, c2
 
 
-@numba.njit(cache=True)
+@law
 def transport(rho, T, p):
     """(μ, λ, κ): shear and bulk viscosity, conductivity (Enskog disks, mean free path limited)."""
     nu = p[KNU] * rho
@@ -310,14 +311,14 @@ def transport(rho, T, p):
     return mu, lam, kap
 
 
-@numba.njit(cache=True)
+@law
 def cooling(rho, T, p):
     """Collisional dissipation D = (4/√π)(1 − e²) ν g0 ρ T^{3/2}/σ (energy per area and time)."""
     nu = p[KNU] * rho
     return 4.0 / SQRT_PI * (1.0 - p[E] * p[E]) * nu * g0(nu, T, p) * rho * T * np.sqrt(T) / p[SIGMA]
 
 
-@numba.njit(cache=True)
+@law
 def wall_loss(rho, T, p):
     """Energy flux into a wall, (1 − e_w²) g0 ρ T^{3/2}/√(2π) (wall-face density and temperature)."""
     return (1.0 - p[EW] * p[EW]) * g0(p[KNU] * rho, T, p) * rho * T * np.sqrt(T) / math.sqrt(2.0 * math.pi)

@@ -17,9 +17,9 @@ from tests.helpers.cli import assert_one_line_error, run_cli
 MODEL_C = '''"""Model P: model A with a density-dependent temperature, P = T0 (1 + a ρ) ρ / (1 − b ρ)."""
 import math
 
-import numba
 import numpy as np
 
+from continuum.models.base import law
 from granconv.schema import parameter
 
 NAME = "P"
@@ -36,7 +36,7 @@ PARAMETERS = {
 }
 
 
-@numba.njit(cache=True)
+@law
 def eos(rho, params):
     """P = T0 (1 + a rho) rho / (1 - b rho), c2 = dP/drho (params = [T0, a, b])."""
     t0, a, b = params[0], params[1], params[2]
