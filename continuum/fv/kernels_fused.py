@@ -483,11 +483,25 @@ def relax_state_rows(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, i
                     rmax, idx, idz)
 
 
+@numba.njit(cache=True, error_model="numpy", boundscheck=False)
+def trapezoid_add(integral, U, Un, h):
+    """integral += h·(U + Un) in one pass, rounded as numpy rounds `integral += h * (U + Un)` (no fastmath,
+    so no fused multiply-add: the time loop's averages stay bitwise those of the numpy expression, which
+    made two temporaries of the state and three passes over it: 9 % of a step at 128², measured)."""
+    nv, nz, nx = U.shape
+    for v in range(nv):
+        for k in range(nz):
+            a, u, w = integral[v, k], U[v, k], Un[v, k]
+            for i in range(nx):
+                a[i] += h * (u[i] + w[i])
+
+
 @numba.njit(cache=True)
 def no_relax(rho, vz, t, h, params):
     """The relaxation argument of the stage for a model without one (`post` is then False: never called)."""
     return
 
 
-for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state, relax_state_rows):
+for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state, relax_state_rows,
+                trapezoid_add):
     tolerant_cache(_kernel)

@@ -37,9 +37,12 @@ class Scheme:
         if grid.nz < 3:
             raise InputError(f"continuum.nz = {grid.nz} is too small; allowed: nz >= 3")
         self.model, self.grid, self.periodic = model, grid, bool(periodic)
+        self._trapezoid = None  # the time loop's trapezoid kernel (numba backends; numpy's expression otherwise)
         if backend in ("numba", "numba-ops"):
             from continuum.fv import kernels_numba
+            from continuum.fv.kernels_fused import trapezoid_add
             self.k = kernels_numba.NumbaKernels(model.eos)
+            self._trapezoid = trapezoid_add
         elif backend == "numpy":
             self.k = kernels_numpy.NumpyKernels(model.eos)
         else:
@@ -216,6 +219,15 @@ class Scheme:
             return U
         cold = U[0] * self.model.cold_energy_of(U[0])
         return np.concatenate([U, (U[3] - 0.5 * (U[1] ** 2 + U[2] ** 2) / U[0] - cold)[None]])
+
+    def add_trapezoid(self, integral: np.ndarray, U: np.ndarray, Un: np.ndarray, h: float) -> None:
+        """integral += h·(averaged(U) + averaged(Un)), the time loop's trapezoid rule over one step: one
+        compiled pass with a numba backend (`kernels_fused.trapezoid_add`, bitwise this numpy expression)."""
+        A, An = self.averaged(U), self.averaged(Un)
+        if self._trapezoid is None:
+            integral += h * (A + An)
+            return
+        self._trapezoid(integral, A, An, float(h))
 
     def viscous_rate(self) -> float:
         """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)

@@ -181,7 +181,7 @@ def _step(scheme, stepper, U, t, dt, tn, diag, integral, cfl_hard, halvings_left
         U1, _ = _step(scheme, stepper, U, t, 0.5 * dt, tm, diag, integral, cfl_hard, halvings_left - 1, depth + 1)
         return _step(scheme, stepper, U1, tm, tn - tm, tn, diag, integral, cfl_hard, halvings_left - 1, depth + 1)
     if integral is not None:
-        integral += (0.5 * dt) * (scheme.averaged(U) + scheme.averaged(Un))
+        scheme.add_trapezoid(integral, U, Un, 0.5 * dt)
     diag.step(dt, cfl_now)
     return Un, rate
 
