@@ -17,6 +17,7 @@ from granconv.fields import xdmf_text
 from granconv.stage import Inputs, Stage, Writer, case_argument
 
 from continuum.api import SOLVER_VERSION, resolution_grid, run_options, solve_case
+from continuum.fv.integrators import policy_settings
 
 
 def convergence_line(cv: dict) -> str:
@@ -67,7 +68,7 @@ class SolveStage(Stage):
         run_options(case, **{k: r[k] for k in ("cycles", "average_cycles", "converge", "max_cycles",
                                                "accelerator")})  # bad values: InputError before any work
         settings = {"model": self.model, **self.options, "fitted": fitted, "grid": self.grid,
-                    **({"source": self.source} if self.fit else {})}
+                    **({"source": self.source} if self.fit else {}), **policy_settings(self.options["integrator"])}
         return Inputs(case=case, upstream={"fit": Path(self.fit)} if self.fit else {}, settings=settings)
 
     def _compute(self):

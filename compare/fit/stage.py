@@ -100,6 +100,9 @@ class FitStage(Stage):
             with open_artifact(p, "fields") as f:
                 self.notes += check_same_case(self.case, dict(f.attrs), p, "fields")
         settings = {"model": self.model, "method": self.method, "free": list(self.free), **self.options}
+        if self.method in ("forward", "both", "all"):  # the forward fit solves with the case's integrator
+            from continuum.fv.integrators import policy_settings
+            settings.update(policy_settings(self.case["continuum"]["integrator"]))
         return Inputs(case=self.case, upstream=upstream, settings=settings,
                       expect={role: (FIELD_SOURCES, None) for role in upstream})
 

@@ -184,6 +184,21 @@ class AutoRK2(Auto):
 
 INTEGRATORS = {"auto": Auto, "explicit": Explicit, "explicit-rk2": ExplicitRK2, "imex": IMEX, "auto-rk2": AutoRK2}
 
+# The step-choice policy of `auto` and `auto-rk2` (which step each takes where), versioned: a change of what
+# they pick (e.g. implicit steps for a model with an energy equation) must rename the solve and fit stages
+# that use them, or their outputs would be taken as up to date. Version 1 is the policy of every output
+# hashed before versions existed; it adds nothing to a hash, so those outputs keep their names. Bump the
+# entry (2, 3, ...) with the change of policy.
+POLICY_VERSIONS = {"auto": 1, "auto-rk2": 1}
+FIRST_POLICY = 1
+
+
+def policy_settings(integrator: str) -> dict:
+    """What a stage that steps with `integrator` adds to its hashed settings: {"integrator_policy": "NAME/V"} for
+    a policy integrator past its first version, else nothing (the fixed steppers and version 1)."""
+    version = POLICY_VERSIONS.get(integrator, FIRST_POLICY)
+    return {} if version == FIRST_POLICY else {"integrator_policy": f"{integrator}/{version}"}
+
 
 def make_integrator(name: str, scheme, cfl: float = 0.4):
     try:
