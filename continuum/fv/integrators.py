@@ -6,7 +6,10 @@
   (its SSP coefficient is 1 as well; its real-axis bound is exactly 2).
 - `IMEX`: Strang splitting  V(dt/2) · H(dt) · V(dt/2), H = SSP-RK3 on the hyperbolic part
   and the body force, V = the L-stable SDIRK2 viscous step solved exactly (sine/Fourier
-  transform for χ = 0, sparse LU otherwise). Only the advective limit remains.
+  transform for χ = 0, sparse LU otherwise). Only the advective limit remains. For a model with an
+  energy equation V is the implicit transport substep (`continuum.fv.implicit_energy`: viscosity and
+  conduction with the coefficients frozen at the substep's start, SDIRK2, energy in flux form) and H
+  the explicit kernels without transport.
 
 - `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds
   (always explicit for a model with an energy equation: its transport depends on the state);
@@ -110,9 +113,11 @@ class IMEX(_Base):
 
     def __init__(self, scheme, cfl: float = 0.4):
         super().__init__(scheme, cfl)
-        if scheme.has_energy:
-            raise InputError(f"continuum.integrator = 'imex' needs a constant viscosity; model {scheme.model.name} "
-                             "has state-dependent transport; allowed: 'auto', 'explicit', 'explicit-rk2'")
+        self.visc = self.transport = None
+        if scheme.has_energy:  # state-dependent transport: the frozen-coefficient sparse substep
+            from continuum.fv.implicit_energy import ImplicitTransport
+            self.transport = ImplicitTransport(scheme)
+            return
         from continuum.fv.viscous import make_viscous  # scipy.fft / sparse: imported only when needed
         m = scheme.model
         self.visc = make_viscous(scheme.grid, m.nu, m.chi, scheme.periodic)
@@ -134,6 +139,11 @@ class IMEX(_Base):
             U = self._relax(U, t, h, out=self._Ur)
         elif self.visc is not None:
             U = U.copy()
+        if self.transport is not None:  # H(dt/2) T(dt) H(dt/2): one transport solve per step (module doc)
+            U = self._runge_kutta(U, t, h, viscous=False)
+            U = self.transport.midpoint_substep(U, dt)
+            U = self._runge_kutta(U, t + h, h, viscous=False)
+            return self._relax(U, t + h, h)
         U = self._viscous(U, h)
         U = self._runge_kutta(U, t, dt, viscous=False)
         U = self._viscous(U, h)

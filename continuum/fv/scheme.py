@@ -61,6 +61,7 @@ class Scheme:
                                  "allowed: 'numba', 'numba-ops'")
             from continuum.fv.kernels_energy import EnergyKernels
             self.ek = EnergyKernels(model, grid)
+            self._ek_inviscid = None
             self.stage_budget = np.zeros(3)   # the sources of the last L evaluation (work, dissipation, walls)
             self._b_last = np.zeros(4)        # the budget carried by the last stage's output (+ floor energy)
             self.budget = np.zeros(4)         # accumulated over the steps taken: work, dissipation, walls, floor
@@ -101,9 +102,10 @@ class Scheme:
     # ------------------------------------------------------------------ operators
     def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
         g, m = self.grid, self.model
-        if self.has_energy:
+        if self.has_energy:  # viscous=False: without transport (the implicit-transport stepper's explicit part)
             ax, az = m.body_force(t)
-            self.ek.rhs(U, out, self.stage_budget, g.dx, g.dz, float(ax), float(az), self.p, self.rmax, self.periodic)
+            ek = self.ek if viscous else self._inviscid_kernels()
+            ek.rhs(U, out, self.stage_budget, g.dx, g.dz, float(ax), float(az), self.p, self.rmax, self.periodic)
             if self.forcing is not None:
                 self.forcing(t, U, out)
             self.rhs_calls += 1
@@ -118,6 +120,16 @@ class Scheme:
             self.forcing(t, U, out)
         self.rhs_calls += 1
         return out
+
+    def _inviscid_kernels(self):
+        """The energy kernels with μ = λ = κ = 0 (`continuum.fv.inviscid_law`), built on first use."""
+        if self._ek_inviscid is None:
+            from continuum.fv.jit import kernel_eos
+            from continuum.fv.kernels_energy import EnergyKernels
+            from continuum.fv.inviscid_law import no_transport
+            self._ek_inviscid = EnergyKernels(self.model, self.grid)
+            self._ek_inviscid.transport = kernel_eos(no_transport)
+        return self._ek_inviscid
 
     def stage(self, U0: np.ndarray, Us: np.ndarray, out: np.ndarray, t: float, dt: float,
               a: float, b: float, d: float, viscous: bool, scan: bool = False,

@@ -52,12 +52,12 @@ def energy_budget(n: int = 16, periods: int = 2, gamma: float = 2.0, e: float = 
             "elastic": float(np.sum(res.U[0] * m.cold_energy_of(res.U[0])) * grid.dx * grid.dz)}
 
 
-def elastic_relaxation(n: int = 16, periods: int = 10, T0: float = 1.0) -> dict:
+def elastic_relaxation(n: int = 16, periods: int = 10, T0: float = 1.0, integrator: str = "explicit") -> dict:
     """e = e_w = 1, no modulation: a bed with a non-uniform temperature relaxes to rest, uniform T and the
     isothermal hydrostatic profile at the temperature its conserved energy allows."""
     m, grid, sch, U = _setup({"restitution": 1.0, "wall_restitution": 1.0, "T_initial": T0}, 0.0, n)
     U[3] *= 1.0 + perturbation(grid, 0.3, seed=7)  # T varies by ±30 %, the bed starts out of balance
-    st = make_integrator("explicit", sch, cfl=0.4)
+    st = make_integrator(integrator, sch, cfl=0.4)
     E0, pe0 = sch.total_energy(U), float(np.sum(U[0] * grid.z[:, None]) * grid.dx * grid.dz)
     res = integrate(sch, st, U, cycles=periods, average_cycles=1, phase_bins=4)
     V = res.U
@@ -76,13 +76,14 @@ def elastic_relaxation(n: int = 16, periods: int = 10, T0: float = 1.0) -> dict:
             "energy_plus_potential_drift": abs(E1 + pe1 - E0 - pe0) / (E0 + pe0), "steps": res.stats["steps"]}
 
 
-def haff_law(e: float = 0.8, rho: float = 0.3, T0: float = 1.0, t_over_t0: float = 5.0, cfl: float = 0.4) -> dict:
+def haff_law(e: float = 0.8, rho: float = 0.3, T0: float = 1.0, t_over_t0: float = 5.0, cfl: float = 0.4,
+             integrator: str = "explicit") -> dict:
     """Homogeneous cooling (periodic x, adiabatic walls, no gravity): T(t) against T0/(1 + t/t0)², t0 analytic."""
     m = model_c({**BOX_VALUES, "restitution": e, "wall_restitution": 1.0, "T_initial": T0}, gamma=0.0)
     m.body_force = lambda t: (0.0, 0.0)  # a free gas: no gravity
     grid = Grid(1.0, 1.0, 4, 4)
     sch = Scheme(m, grid, periodic=True)
-    st = make_integrator("explicit", sch, cfl=cfl)
+    st = make_integrator(integrator, sch, cfl=cfl)
     U = np.zeros((4, 4, 4))
     U[0], U[3] = rho, rho * T0
     t0 = m.decl.haff_time(rho, T0, m.values)

@@ -96,8 +96,9 @@ class ManufacturedC:
 
 
 def run_mms_c(n: int, t_end: float = 0.25, cfl: float = 0.4, integrator: str = "explicit", aspect: int = 2,
-              values: dict | None = None) -> dict:
-    """Errors (L1, L2, Linf over ρ, ρvx, ρvz, E, relative to their scales) on an (aspect·n) × n grid."""
+              values: dict | None = None, steps: int | None = None) -> dict:
+    """Errors (L1, L2, Linf over ρ, ρvx, ρvz, E, relative to their scales) on an (aspect·n) × n grid;
+    `steps` fixes the number of steps (else the integrator's limit); "U" is the final state."""
     from continuum.fv.integrators import make_integrator
     from continuum.fv.scheme import Scheme
 
@@ -109,12 +110,12 @@ def run_mms_c(n: int, t_end: float = 0.25, cfl: float = 0.4, integrator: str = "
     st = make_integrator(integrator, sch, cfl=cfl)
     U = mm.exact(0.0)
     rate = sch.scan(U)[0]
-    nsteps = math.ceil(t_end / st.dt_allowed(rate))
+    nsteps = steps or math.ceil(t_end / st.dt_allowed(rate))
     dt, t = t_end / nsteps, 0.0
     for _ in range(nsteps):
         U = st.step(U, t, dt)
         t += dt
     e = np.abs(U - mm.exact(t_end)) / np.array([1.0, 0.3, 0.3, 1.0])[:, None, None]
     return {"n": n, "dt": dt, "steps": nsteps, "L1": float(e.mean()), "L2": float(np.sqrt((e**2).mean())),
-            "Linf": float(e.max()), "L1_T": float(e[3].mean()),
+            "Linf": float(e.max()), "L1_T": float(e[3].mean()), "U": U,
             "mass_drift": abs(U[0].sum() - mm.exact(t_end)[0].sum()) / U[0].sum()}

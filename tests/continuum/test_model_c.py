@@ -183,11 +183,10 @@ def test_elastic_limit_converges_in_the_grid():
     assert fine["energy_plus_potential_drift"] < 0.5 * coarse["energy_plus_potential_drift"], (coarse, fine)
 
 
-def test_imex_is_refused_and_numpy_backend_too(tiny_case):
+def test_imex_builds_and_numpy_backend_is_refused(tiny_case):
     from continuum.api import build
     from granconv.errors import InputError
-    with pytest.raises(InputError, match="imex"):
-        build(tiny_case, "C", nx=8, nz=8, integrator="imex")
+    assert build(tiny_case, "C", nx=8, nz=8, integrator="imex")[3].transport is not None
     with pytest.raises(InputError, match="numpy"):
         build(tiny_case, "C", nx=8, nz=8, backend="numpy")
 
