@@ -276,11 +276,16 @@ class ImplicitTransport:
         """The transport over h in the middle of a Strang step H(h/2)·T(h)·H(h/2) (U, after the first H half,
         modified in place). Its coefficients are those of U with the internal energy the previous substep's
         transport gave each cell added for half of this one (the coefficients at the step's midpoint to
-        O(h²), so that the step is second order in time; frozen at U alone it is first order, measured)."""
+        O(h²), so that the step is second order in time; frozen at U alone it is first order, measured), the
+        temperature change limited to [−T/2, +T]."""
         V = U
         if self._dE is not None and self.extrapolate:
             V = U.copy()
-            V[3] += 0.5 * (h / self._h) * self._dE
+            # the change in T, limited to a factor 2 either way (T > 0: a strong transient, or a step redone
+            # at a fraction of the last one, could extrapolate the dense cold bed to T < 0, measured)
+            T = self._internal(U) / U[0] - self.s.model.cold_energy_of(U[0])
+            dT = np.clip(0.5 * min(h / self._h, 2.0) * self._dE / U[0], -0.5 * T, T)
+            V[3] += U[0] * dT
         before = self._internal(U)
         self.substep(U, h, coefficients_of=V)
         self._dE, self._h = self._internal(U) - before, h

@@ -130,3 +130,13 @@ def test_imex_mms_second_order_fine():
     res = [run_mms_c(n, t_end=0.25, integrator="imex") for n in (16, 32, 64)]
     for norm in ("L1", "L2", "L1_T"):
         assert all(o >= 1.9 for o in observed_orders([r[norm] for r in res])), (norm, res)
+
+
+def test_midpoint_extrapolation_keeps_the_temperature_positive():
+    """A previous substep that cooled a cell by far more than its T (a transient, or a step redone at a
+    fraction of the last one): the extrapolated coefficients stay finite (T limited to ≥ T/2)."""
+    sch, U = _state(False)
+    it = ImplicitTransport(sch)
+    it._dE, it._h = -10.0 * it._internal(U), 1e-3
+    V = it.midpoint_substep(U.copy(), 1e-2)
+    assert np.isfinite(V).all() and (sch.averaged(V)[4] > 0).all()
