@@ -10,10 +10,13 @@ threads); the Floquet kernels of each bouncing-column model; the coarse-graining
 kernel shape, on one and two threads, and the running moments. A kernel that changes later simply
 recompiles on first use.
 
-    python -m granconv.warmup        # prints what was compiled and the CPU seconds it took
+    python -m granconv.warmup [--jobs 1|2]   # prints what was compiled and the CPU seconds it took
+
+`--jobs 2` (the default on two cores or more) runs the parts in two processes at once (`SPLIT`).
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -41,21 +44,20 @@ def _attempt(label: str, fn) -> str:
     """Run one warm-up item; a refused combination is skipped, any other failure reported, never raised."""
     from granconv.errors import InputError, SolverBlowUp
 
+    c0 = time.process_time()
     try:
         fn()
-        return label
+        return f"{label} ({time.process_time() - c0:.1f} s CPU)"
     except (InputError, SolverBlowUp, ValueError) as e:
         return f"{label}: skipped ({str(e).splitlines()[0][:80]})"
     except Exception as e:  # noqa: BLE001 - a warm-up must not fail an install; say what broke
         return f"{label}: FAILED ({type(e).__name__}: {str(e)[:80]}); compiles on first use"
 
 
-def warm_solves() -> list[str]:
-    """One short solve per model, integrator and kernel variant."""
-    import os
-
+def warm_solves(energy: bool) -> list[str]:
+    """One short solve per model with (or without) an energy equation, integrator and kernel variant."""
     from continuum.api import solve_case
-    from continuum.models import model_names
+    from continuum.models import declarations
     from granconv.case import validate
 
     done = []
@@ -64,7 +66,7 @@ def warm_solves() -> list[str]:
         for label, edits, backend, threads in VARIANTS:
             case = validate({**TINY_CASE, "continuum": {**TINY_CASE["continuum"], **edits}})
             os.environ["GRANCONV_THREADS"] = threads
-            for model in model_names():
+            for model in [n for n, d in declarations().items() if bool(getattr(d, "ENERGY", False)) == energy]:
                 for integrator in INTEGRATORS:
                     done.append(_attempt(f"solve {model} {integrator} ({label})", lambda: solve_case(
                         case, model, cycles=1, average_cycles=1, integrator=integrator, backend=backend)))
@@ -112,12 +114,62 @@ def warm_deposits() -> list[str]:
     return done
 
 
-def main(argv=None) -> int:
-    c0 = time.process_time()
-    for warm in (warm_solves, warm_floquet, warm_deposits):
-        for line in warm():
+# the warm-up's parts, and how `--jobs 2` splits them over two processes. The two never compile into the
+# same disk cache: numba picks a new cache entry's file name from the index it read, so two processes adding
+# entries to one index at once could each take the same name. Apart are kernels_fused / kernels_numba with
+# models A and B's laws and the Floquet kernels (which call those laws), and kernels_energy with model C's
+# laws and coarse_grain. Each model's one- and two-thread fused stages compile in one process, one after the
+# other, as before the split (a stage compiled against a cached `stage_block` can differ in the last bit).
+GROUPS = {"solves": lambda: warm_solves(energy=False), "energy solves": lambda: warm_solves(energy=True),
+          "floquet": lambda: warm_floquet(), "deposits": lambda: warm_deposits()}
+SPLIT = (("solves", "floquet"), ("energy solves", "deposits"))
+
+
+def run_groups(names) -> None:
+    """Warm the named groups in this process, printing each item and each group's CPU seconds."""
+    for name in names:
+        c0 = time.process_time()
+        for line in GROUPS[name]():
             print(f"warmup: {line}", flush=True)
-    print(f"warmup: numba caches filled in {time.process_time() - c0:.1f} s CPU")
+        print(f"warmup: {name}: {time.process_time() - c0:.1f} s CPU", flush=True)
+
+
+def run_split(parts) -> float:
+    """Each part in its own process (`--groups`), all at once; returns their CPU seconds."""
+    import resource
+    import subprocess
+
+    procs = [subprocess.Popen([sys.executable, "-m", "granconv.warmup", "--groups", ",".join(p)]) for p in parts]
+    for p in procs:
+        p.wait()
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _jobs(argv) -> int | None:
+    """The value of `--jobs N` (1 or 2; default 2 on a machine with 2 cores or more), None when not valid."""
+    text = argv[argv.index("--jobs") + 1] if "--jobs" in argv[:-1] else None
+    if text is None:
+        return 2 if (os.cpu_count() or 1) >= 2 else 1
+    return int(text) if text in ("1", "2") else None
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--groups" in argv[:-1]:
+        run_groups(argv[argv.index("--groups") + 1].split(","))
+        return 0
+    jobs = _jobs(argv)
+    if jobs is None or any(a.startswith("-") and a != "--jobs" for a in argv):
+        print(f"warmup: {' '.join(argv)} is invalid; allowed: --jobs 1 or --jobs 2", file=sys.stderr)
+        return 2
+    c0, w0 = time.process_time(), time.perf_counter()
+    if jobs == 1:
+        run_groups(GROUPS)
+        cpu = time.process_time() - c0
+    else:
+        cpu = run_split(SPLIT)
+    print(f"warmup: numba caches filled in {cpu:.1f} s CPU, {time.perf_counter() - w0:.1f} s wall ({jobs} process(es))")
     return 0
 
 
