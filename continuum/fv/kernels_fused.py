@@ -496,6 +496,19 @@ def trapezoid_add(integral, U, Un, h):
                 a[i] += h * (u[i] + w[i])
 
 
+@numba.njit(parallel=True, cache=True, error_model="numpy", boundscheck=False)
+def trapezoid_add_rows(integral, U, Un, h, blocks):
+    """`trapezoid_add` with the rows split into `blocks` bands run in parallel (the same operations per element,
+    so the same bits): on two threads it would otherwise be a serial part of every step."""
+    nv, nz, nx = U.shape
+    for q in numba.prange(blocks):
+        for v in range(nv):
+            for k in range(q * nz // blocks, (q + 1) * nz // blocks):
+                a, u, w = integral[v, k], U[v, k], Un[v, k]
+                for i in range(nx):
+                    a[i] += h * (u[i] + w[i])
+
+
 @numba.njit(cache=True)
 def no_relax(rho, vz, t, h, params):
     """The relaxation argument of the stage for a model without one (`post` is then False: never called)."""
@@ -503,5 +516,5 @@ def no_relax(rho, vz, t, h, params):
 
 
 for _kernel in (fused_stage, fused_stage_rows, scan_state, reduce_scan, relax_state, relax_state_rows,
-                trapezoid_add):
+                trapezoid_add, trapezoid_add_rows):
     tolerant_cache(_kernel)

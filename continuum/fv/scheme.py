@@ -40,9 +40,9 @@ class Scheme:
         self._trapezoid = None  # the time loop's trapezoid kernel (numba backends; numpy's expression otherwise)
         if backend in ("numba", "numba-ops"):
             from continuum.fv import kernels_numba
-            from continuum.fv.kernels_fused import trapezoid_add
+            from continuum.fv.kernels_fused import trapezoid_add, trapezoid_add_rows
             self.k = kernels_numba.NumbaKernels(model.eos)
-            self._trapezoid = trapezoid_add
+            self._trapezoid, self._trapezoid_rows = trapezoid_add, trapezoid_add_rows
         elif backend == "numpy":
             self.k = kernels_numpy.NumpyKernels(model.eos)
         else:
@@ -234,12 +234,15 @@ class Scheme:
 
     def add_trapezoid(self, integral: np.ndarray, U: np.ndarray, Un: np.ndarray, h: float) -> None:
         """integral += h·(averaged(U) + averaged(Un)), the time loop's trapezoid rule over one step: one
-        compiled pass with a numba backend (`kernels_fused.trapezoid_add`, bitwise this numpy expression)."""
+        compiled pass with a numba backend (`kernels_fused.trapezoid_add`, bitwise this numpy expression), on the
+        scheme's threads with the fused stage."""
         A, An = self.averaged(U), self.averaged(Un)
         if self._trapezoid is None:
             integral += h * (A + An)
-            return
-        self._trapezoid(integral, A, An, float(h))
+        elif self.threads > 1 and self.fused:
+            self._trapezoid_rows(integral, A, An, float(h), self._threads_ready())
+        else:
+            self._trapezoid(integral, A, An, float(h))
 
     def viscous_rate(self) -> float:
         """Largest |eigenvalue| of the discrete viscous operator, ν(1+χ)·4(1/dx² + 1/dz²)
