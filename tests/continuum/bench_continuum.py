@@ -23,6 +23,7 @@ from continuum.api import solve_case
 from continuum.fv.initial import initial_state
 from continuum.fv.integrators import make_integrator
 from continuum.models import get_model
+from continuum.fv import timeloop
 from continuum.fv.timeloop import integrate
 from continuum.fv.scheme import Scheme
 
@@ -183,16 +184,19 @@ def stage_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=40):
         U = _moving_state(m, grid, case)
         out = np.empty_like(U)
         calls, work = control_calls()
+        U1 = U * (1.0 + 1e-9)  # a second state: the step's later stages read U0 and Us from two arrays
         for label, backend, threads in STAGE_VARIANTS[:2] + (STAGE_VARIANTS[2:] if n <= 256 else ()):
             sch = Scheme(m, grid, backend=backend, threads=threads)
             calls[label] = (lambda sch=sch: sch.stage(U, U, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
             if label == "fused":
+                calls["fused, U0 != Us"] = (lambda sch=sch: sch.stage(U, U1, out, 1.0, 1e-3, 0.75, 0.25, 1.0, True))
                 calls["previous fused"] = (lambda sch=sch: previous_stage(ko, sch, U, U, out, 1.0, 1e-3, 0.75, 0.25,
                                                                           1.0))
         best = _interleaved(calls, rounds, reps)
         row = {"model": model, "n": n, "load": load_average(), **_control_row(best, work)}
         sp = {k: n * n / t for k, t in best.items()}
         row.update({"cell_stages_per_s": sp, "fused_over_previous": sp["fused"] / sp["previous fused"],
+                    "two_arrays_over_one": sp["fused, U0 != Us"] / sp["fused"],
                     "two_threads_over_one": sp["fused 2 threads"] / sp["fused"]})
         if "numpy reference" in sp:
             row.update({"fused_over_old": sp["fused"] / sp["operators (old path)"],
@@ -219,10 +223,12 @@ def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
                 st = make_integrator(integ, sch)
                 calls[f"{tag} {threads} thread{'s' if threads > 1 else ''}"] = (
                     lambda sch=sch, st=st: sch.scan(st.step(U, 1.0, dt)))
+                calls[f"{tag} loop {threads}"] = _loop_step(sch, st, U, dt)
             calls[f"{tag} previous"] = (lambda sch=one, integ=integ: previous_step(ko, sch, U, 1.0, dt, integ))
         ops = Scheme(m, grid, backend="numba-ops")
         st_ops = make_integrator("explicit", ops)
         calls["RK3 operators (old path)"] = (lambda: ops.scan(st_ops.step(U, 1.0, dt)))
+        calls.update(_integral_calls(one, U, dt))
         best = _interleaved(calls, rounds, reps)
         row = {"model": model, "n": n, "load": load_average(), **_control_row(best, work)}
         sp = {k: n * n / t for k, t in best.items()}
@@ -230,9 +236,29 @@ def step_speeds(case, model="A", sizes=(128, 256, 512), rounds=3, reps=20):
         for tag in ("RK3", "RK2"):
             row[f"{tag}_new_over_previous"] = sp[f"{tag} 1 thread"] / sp[f"{tag} previous"]
             row[f"{tag}_two_threads_over_one"] = sp[f"{tag} 2 threads"] / sp[f"{tag} 1 thread"]
+            row[f"{tag}_loop_two_threads_over_one"] = sp[f"{tag} loop 2"] / sp[f"{tag} loop 1"]
+            row[f"{tag}_loop_over_step"] = sp[f"{tag} loop 1"] / sp[f"{tag} 1 thread"]
         row["RK3_new_over_operators"] = sp["RK3 1 thread"] / sp["RK3 operators (old path)"]
+        row["integral_kernel_over_numpy"] = sp["integral kernel"] / sp["integral previous expression"]
         rows.append(row)
     return rows
+
+
+def _loop_step(sch, st, U, dt):
+    """The time loop's step (`timeloop._step`): the stepper's step, the scan, the trapezoid integral of the
+    phase averages, the step statistics."""
+    diag, integral = timeloop._Diagnostics(sch, U), np.zeros_like(sch.averaged(U))
+    return lambda: timeloop._step(sch, st, U, 1.0, dt, 1.0 + dt, diag, integral, 1.0, 0)
+
+
+def _integral_calls(sch, U, dt):
+    """The trapezoid integral of one step: the compiled pass (new) and the numpy expression it replaced."""
+    Un, integral = U * (1.0 + 1e-9), np.zeros_like(U)
+
+    def numpy_expression():
+        integral[...] += (0.5 * dt) * (sch.averaged(U) + sch.averaged(Un))
+    return {"integral kernel": lambda: sch.add_trapezoid(integral, U, Un, 0.5 * dt),
+            "integral previous expression": numpy_expression}
 
 
 LAYER_PROBE = r"""
@@ -533,6 +559,7 @@ def print_side_by_side(res):
                  if "fused_over_old" in r else "")
         print(f"  stage {r['model']} {r['n']}²: " + ", ".join(f"{k} {v:.3g}" for k, v in sp.items())
               + f" | new/previous {r['fused_over_previous']:.2f}x{extra}, 2 threads/1 {r['two_threads_over_one']:.2f}x"
+              f", U0 != Us / U0 = Us {r['two_arrays_over_one']:.2f}x"
               f" | {_control_text(r)}")
     for r in res["roofline"]:
         print(f"  roofline {r['model']} {r['n']}²: fused at {100 * r['fused_fraction_of_roofline']:.0f} % of "
@@ -543,6 +570,10 @@ def print_side_by_side(res):
               + f" | new/previous RK3 {r['RK3_new_over_previous']:.2f}x RK2 {r['RK2_new_over_previous']:.2f}x, "
               f"2 threads/1 RK3 {r['RK3_two_threads_over_one']:.2f}x RK2 {r['RK2_two_threads_over_one']:.2f}x"
               f" | {_control_text(r)}")
+        print(f"  time-loop step {r['model']} {r['n']}²: loop/step RK3 {r['RK3_loop_over_step']:.2f}x RK2 "
+              f"{r['RK2_loop_over_step']:.2f}x, loop 2 threads/1 RK3 {r['RK3_loop_two_threads_over_one']:.2f}x RK2 "
+              f"{r['RK2_loop_two_threads_over_one']:.2f}x; trapezoid integral kernel/numpy "
+              f"{r['integral_kernel_over_numpy']:.2f}x")
     for layer, v in res.get("threading_layers", {}).items():
         if "rows" not in v:
             print(f"  layer {layer}: not measured ({v.get('failure')})")
