@@ -8,6 +8,11 @@ the result says there is no evidence of a sharp onset. A model solved once per b
 has one value per Γ with its own error bar (the roll finder's, from the solution's periodic residual):
 the same fit, weighted by those errors, with a parametric bootstrap (each value redrawn from a normal
 distribution of its error) in place of the resampling over seeds.
+
+A threshold must be bracketed: the plateau S0 is free, so one Γ below Γc is always matched exactly by
+it, and a rising curve with no plateau then gets a "threshold" just above its lowest Γ (where Γc moves
+with the bottom of the data). A sharp onset is therefore claimed only with at least `PLATEAU_MIN` Γ
+values below the fitted Γc; otherwise the result says the threshold is not bracketed.
 """
 from __future__ import annotations
 
@@ -15,6 +20,9 @@ import math
 
 import numpy as np
 from scipy.optimize import curve_fit
+
+
+PLATEAU_MIN = 2  # Γ values below Γc needed to test the plateau (one is always fitted exactly by S0)
 
 
 def threshold_law(g, s0, a, gc, beta):
@@ -106,9 +114,11 @@ def _fit_laws(gammas, samples0, means, resample, n_boot: int, seed: int) -> dict
 
 def _summary(gammas, pt, chi_t, ps, chi_s, boot) -> dict:
     d_aic = (chi_s + 2 * 3) - (chi_t + 2 * 4)   # > 0: the threshold law is preferred
+    below = int(np.sum(gammas < pt[2])) if pt is not None else 0
     out = {"status": "ok", "n_gamma": int(len(gammas)), "gammas": gammas.tolist(),
            "chi2_threshold": chi_t, "chi2_smooth": chi_s, "delta_aic": float(d_aic),
-           "sharp_onset": bool(pt is not None and d_aic > 2.0), "n_boot": int(len(boot))}
+           "plateau_points": below, "bracketed": below >= PLATEAU_MIN,
+           "sharp_onset": bool(pt is not None and d_aic > 2.0 and below >= PLATEAU_MIN), "n_boot": int(len(boot))}
     if pt is not None:
         out.update({"s0": float(pt[0]), "amplitude": float(pt[1]), "gamma_c": float(pt[2]), "beta": float(pt[3])})
     if len(boot) > 10:

@@ -26,7 +26,7 @@ from compare.campaign.collect import SOURCES, collect
 from compare.campaign.onset import fit_onset, fit_onset_measured
 from compare.campaign.verdicts import verdict_table
 
-CAMPAIGN_VERSION = 4  # 4: a model's error bars add the two-grid error where a grid check exists
+CAMPAIGN_VERSION = 5  # 4: two-grid errors where a grid check exists; 5: an onset needs a bracketed threshold
 MIN_ONSET_GAMMAS = 5
 
 

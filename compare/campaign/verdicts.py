@@ -125,8 +125,15 @@ def _onset_reading(onset: dict | None, missing: str) -> dict:
         if onset and "gammas" in onset:
             why += f" ({onset['n_gamma']}: Γ = {', '.join(f'{g:g}' for g in onset['gammas'])})"
         return {"reading": why}
-    reading = (f"sharp onset at Γc = {onset['gamma_c']:.2f} ± {onset.get('gamma_c_err', math.nan):.2f}"
-               if onset["sharp_onset"] else "no evidence of a sharp onset (smooth law as good, ΔAIC ≤ 2)")
+    if onset["sharp_onset"]:
+        reading = f"sharp onset at Γc = {onset['gamma_c']:.2f} ± {onset.get('gamma_c_err', math.nan):.2f}"
+    elif onset.get("delta_aic", 0.0) > 2.0 and not onset.get("bracketed", True):
+        g = onset["gammas"]
+        reading = (f"threshold not bracketed: Γc = {onset['gamma_c']:.2f} has {onset['plateau_points']} of the "
+                   f"Γ = {g[0]:g}–{g[-1]:g} below it, so it moves with the lowest Γ; rolls at every Γ solved, "
+                   f"an onset (if any) at Γ ≤ {g[1]:g}")
+    else:
+        reading = "no evidence of a sharp onset (smooth law as good, ΔAIC ≤ 2)"
     return {"value": onset.get("gamma_c"), "err": onset.get("gamma_c_err"), "beta": onset.get("beta"),
             "beta_err": onset.get("beta_err"), "reading": reading}
 

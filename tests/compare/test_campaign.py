@@ -215,3 +215,20 @@ def test_a_new_grid_check_makes_the_campaign_out_of_date(tmp_path):
     (check / "compare.json").write_text(json.dumps({"rolls": {}, "fits": {}}))
     after = campaign_upstream(collect([root]))
     assert check / "compare.json" in after.values() and check / "compare.json" not in before.values()
+
+
+def test_a_rising_curve_without_plateau_is_not_called_an_onset():
+    """Model C's circulations on the campaign's square beds (2026-12-21; periodic-residual error bars):
+    they rise at every Γ solved; the threshold law beats the smooth one by AIC with Γc just above the
+    lowest Γ (the free plateau S0 matches that one point), which is not an onset."""
+    from compare.campaign.verdicts import _onset_reading
+
+    circ = {1.5: 0.2377, 1.75: 0.2880, 2.0: 0.3806, 2.25: 0.5090, 2.5: 0.6704, 2.75: 0.8234, 3.0: 0.9624}
+    r = fit_onset_measured({g: (v, 1e-7) for g, v in circ.items()}, n_boot=20)
+    assert r["delta_aic"] > 2.0 and 1.5 < r["gamma_c"] < 1.75     # what used to be read as a sharp onset
+    assert r["plateau_points"] == 1 and not r["bracketed"] and not r["sharp_onset"]
+    assert _onset_reading(r, "")["reading"].startswith("threshold not bracketed")
+    rng = np.random.default_rng(5)
+    sharp = {g: (0.05 + 2 * max(g - 2.1, 0.0) ** 0.5 + 0.01 * rng.standard_normal(), 0.01) for g in circ}
+    s = fit_onset_measured(sharp, n_boot=20)
+    assert s["sharp_onset"] and s["plateau_points"] >= 2
