@@ -27,12 +27,12 @@ from granconv.fields import read_fields
 
 from compare.comparison.rolls import find_rolls
 from compare.comparison.summary import finite_mean
+from compare.campaign.grid_check import GRID_CHECK_PREFIX
 from compare.campaign.profiles import flow_profile
 
 SOURCES = ("dem", "A", "B", "C")  # C: when the sweep solves it
 GRID_CHECKED = ("circulation", "strongest_height_over_bed", "strongest_wall_distance_over_width",
                 "strongest_strength", "mean_height_over_bed", "mean_wall_distance_over_width")
-GRID_CHECK_PREFIX = "grid_check_"
 
 
 def group_key(case: dict) -> str:

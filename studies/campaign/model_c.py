@@ -28,6 +28,8 @@ from pathlib import Path
 
 from granconv.case import load_case
 
+from compare.campaign.grid_check import grid_check_dir
+
 
 def granconv(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "granconv", *args], capture_output=True, text=True)
@@ -55,27 +57,16 @@ def solve_c(case_dir: Path, nx: int, nz: int, max_cycles: int, integrator: str |
     return p, nz
 
 
-def grid_check_dir(case_dir: Path) -> Path:
-    """`<bed>/grid_check_C/`: the bed's case.toml copied, its fields.h5 and seed directories linked."""
-    run = case_dir / "grid_check_C"
-    run.mkdir(exist_ok=True)
-    if not (run / "case.toml").exists():
-        (run / "case.toml").write_text((case_dir / "case.toml").read_text())
-    for item in [case_dir / "fields.h5", *sorted(case_dir.glob("seed_*"))]:
-        if not (run / item.name).exists():
-            (run / item.name).symlink_to(item.resolve())
-    return run
-
-
 def grid_check(case_dir: Path, nx: int, nz: int, max_cycles: int, integrator: str | None = None) -> str:
     """Solve and compare C on the grid coarsened by 2 (nz no finer than the solver's scale-height floor)."""
-    run = grid_check_dir(case_dir)
-    p, nz2 = solve_c(run, -(-nx // 2), -(-nz // 2), max_cycles, integrator)
+    run = grid_check_dir(case_dir, "C")
+    nx2 = -(-nx // 2)
+    p, nz2 = solve_c(run, nx2, -(-nz // 2), max_cycles, integrator)
     if p.returncode != 0:
         return f"grid check failed: {p.stderr.strip().splitlines()[-1:]}"
     c = granconv("compare", str(run))
     append_log(run / "logs" / "compare.log", c)
-    return f"grid check on {-(-nx // 2)}×{nz2}: compare exit {c.returncode}"
+    return f"grid check on {nx2}×{nz2}: compare exit {c.returncode}"
 
 
 def solve_and_compare(case_dir: Path, max_cycles: int, check: bool = False, integrator: str | None = None) -> str:

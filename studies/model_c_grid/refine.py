@@ -19,6 +19,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from compare.campaign.grid_check import linked_run_dir
+
 METRICS = [("C_n_rolls_in_bed", "rolls in the bed"), ("C_senses", "senses"),
            ("C_strongest_height_over_bed", "strongest roll height / bed height"),
            ("C_height_over_bed", "mean in-bed roll height / bed height"), ("C_strength_max", r"circulation max \|ψ\|"),
@@ -31,19 +33,8 @@ def granconv(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "granconv", *args], capture_output=True, text=True)
 
 
-def prepare(case_dir: Path, run: Path) -> None:
-    """The run directory: the bed's case.toml copied, its fields and seed directories linked."""
-    run.mkdir(parents=True, exist_ok=True)
-    if not (run / "case.toml").exists():
-        (run / "case.toml").write_text((case_dir / "case.toml").read_text())
-    for item in [case_dir / "fields.h5", *sorted(case_dir.glob("seed_*"))]:
-        link = run / item.name
-        if not link.exists():
-            link.symlink_to(item.resolve())
-
-
 def solve_and_compare(case_dir: Path, run: Path, nx: int, nz: int, max_cycles: int) -> dict:
-    prepare(case_dir, run)
+    linked_run_dir(case_dir, run)
     p = granconv("solve", "C", str(run / "case.toml"), "--out", str(run), "--nx", str(nx), "--nz", str(nz),
                  "--max-cycles", str(max_cycles), "--no-progress")
     (run / "solve_C.log").write_text(p.stdout + p.stderr)
