@@ -7,9 +7,9 @@
 - `IMEX`: Strang splitting  V(dt/2) · H(dt) · V(dt/2), H = SSP-RK3 on the hyperbolic part
   and the body force, V = the L-stable SDIRK2 viscous step solved exactly (sine/Fourier
   transform for χ = 0, sparse LU otherwise). Only the advective limit remains. For a model with an
-  energy equation V is the implicit transport substep (`continuum.fv.implicit_energy`: viscosity and
-  conduction with the coefficients frozen at the substep's start, SDIRK2, energy in flux form) and H
-  the explicit kernels without transport.
+  energy equation the order is H(dt/2) · T(dt) · H(dt/2): H the explicit kernels without transport,
+  T the implicit transport substep (`continuum.fv.implicit_energy`: conduction · viscosity · conduction,
+  SDIRK2, coefficients at the step's extrapolated midpoint, energy in flux form), one solve per step.
 
 - `Auto`: explicit SSP-RK3 steps, IMEX steps only where the explicit viscous limit binds
   (always explicit for a model with an energy equation: its transport depends on the state);
