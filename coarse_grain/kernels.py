@@ -142,8 +142,9 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
     """`_deposit` for particles i0..i1 with a FIXED window of win.shape = (SZ, SX) cells per particle.
 
     The window starts at the particle's first cell within the cut-off and is as wide as any
-    particle's stencil can be (floor(2c/dx) + 1), so one flat, vectorisable loop computes its
-    weights (cells past the cut-off get 0) and the accumulation rows have one length.
+    particle's stencil can be (floor(2c/dx) + 1, rounded up to a multiple of WIN), so one flat,
+    vectorisable loop computes its weights (cells past the cut-off get 0) and the accumulation rows
+    have one length.
     ox, oz: (SZ·SX,) cell-centre offsets (k + ½)dx, (l + ½)dz of the window's cells. The particle
     loop is `_deposit_stencils`'s, with the per-cell weights for either kernel (not separable).
     """
@@ -151,21 +152,23 @@ def _deposit_window(px, pz, a, out, x0, z0, dx, dz, c, w, kind, ox, oz, win, buf
 
 
 ROW = 8  # the row kernel's windows are a multiple of 8 cells wide: whole vectors, no scalar tail
+WIN = 4  # the fixed window's rows are a multiple of 4 cells wide: 8 + 4 lanes, no scalar tail (11 → 12: 1.11-1.14x)
 
 
 @nb.njit(cache=True, fastmath=True, nogil=True)
-def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, ox, oz, g):
+def _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, flat, ox, oz, g):
     """win[l, k] = φ(cell (l0 + l, k0 + k) − particle), 0 at and past the cut-off; returns Σ win.
 
     Lucy (or not `separable`): one flat loop over the window (a square root or exp per cell). Gaussian and
     separable: exp(−Δx²/2w²)·exp(−Δz²/2w²) from one row and one column of factors (no exp per cell).
+    flat: win as one (SZ·SP,) array (made once by the caller: a reshape per grain costs reference counts);
     ox, oz: the window's cell-centre offsets, flat (SZ·SP,); g: (4, max(SZ, SP)) scratch.
     """
     SZ, SP = win.shape
     ex = x0 + k0 * dx - xi
     ez = z0 + l0 * dz - zi
     if kind == 0 or not separable:  # the fixed window's flat loop over the window's cells
-        return _window_weights(ex, ez, c, w, kind, win.reshape(SZ * SP), ox, oz)
+        return _window_weights(ex, ez, c, w, kind, flat, ox, oz)
     c2 = c * c
     s = 0.0
     inv2w2 = 0.5 / (w * w)
@@ -205,6 +208,7 @@ def _deposit_stencils(px, pz, a, out, x0, z0, dx, dz, c, w, kind, separable, ox,
     NZ = out.shape[1]
     NX = out.shape[2]
     SZ, SP = win.shape
+    flat = win.reshape(SZ * SP)
     dA = dx * dz
     for i in range(i0, i1):
         xi = px[i]
@@ -214,7 +218,7 @@ def _deposit_stencils(px, pz, a, out, x0, z0, dx, dz, c, w, kind, separable, ox,
         if k0 < 0 or l0 < 0 or k0 + SP > NX or l0 + SZ > NZ:
             _deposit(px[i:i + 1], pz[i:i + 1], a[i:i + 1], out, x0, z0, dx, dz, c, w, kind, buf)
             continue
-        s = _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, ox, oz, g)
+        s = _row_weights(xi, zi, k0, l0, x0, z0, dx, dz, c, w, kind, separable, win, flat, ox, oz, g)
         if s <= 0.0:
             continue
         _add_weights(out, a, i, win, s, dA, l0, k0, SZ, SP)
@@ -369,10 +373,11 @@ class Depositor:
         self.z0 = -self.pz * grid.dz
         self.shape_padded = (len(names), grid.nz + 2 * self.pz, grid.nx + 2 * self.px)
         self.buf = np.zeros((2 * self.pz + 3, 2 * self.px + 3))
-        self.win = np.zeros((self.threads, sz, sx))
+        sw = -(-sx // WIN) * WIN  # the fixed window's row length (cells past the cut-off weigh 0)
+        self.win = np.zeros((self.threads, sz, sw))
         self.bufs = np.zeros((self.threads,) + self.buf.shape)
-        self.ox = np.tile((np.arange(sx) + 0.5) * grid.dx, sz)
-        self.oz = np.repeat((np.arange(sz) + 0.5) * grid.dz, sx)
+        self.ox = np.tile((np.arange(sw) + 0.5) * grid.dx, sz)
+        self.oz = np.repeat((np.arange(sz) + 0.5) * grid.dz, sw)
         self.rwin = np.zeros((self.threads, sz, sp))
         self.rg = np.zeros((self.threads, 4, max(sz, sp)))
         self.rox = np.tile((np.arange(sp) + 0.5) * grid.dx, sz)

@@ -14,7 +14,10 @@ continuum grid), Lucy w = 2 d (cut-off 4 d). Ratios printed together, with the l
   * the whole `run_cg` stage, old (gzip store, numpy moments) vs new, particle-frames per second;
   * start-up: a `granconv cg` process on an 8-frame store, wall and CPU, beside the floor of any such
     process (Python with numpy + h5py; one cached numba function called).
-CPU times (process_time, getrusage) are reported beside wall times: the machine is shared.
+  * mixed precision: Lucy's weights in float32 (tests/helpers/cg_mixed.py) against the same loop in double,
+    1 and 2 threads, with the fields' difference and the mass;
+CPU times (thread_time for the interleaved routes, process_time, getrusage) are reported beside wall
+times: the machine is shared.
 """
 import json
 import math
@@ -36,6 +39,7 @@ from dem_cases.ingest import FRAME_COMPRESSION
 from granconv.case import load_case, validate
 from granconv.fields import Grid
 
+from tests.helpers import cg_mixed
 from tests.helpers.cg import direct_sum, write_particles
 from tests.helpers.cli import EXAMPLES, ROOT
 from tests.helpers.git_module import module_at
@@ -73,19 +77,22 @@ def _paper_geometry():
 
 
 def _interleaved(fns, n_items, repeats=7):
-    """Best items per CPU second and per wall second of each fn, repeats interleaved (fair under load)."""
+    """Best items per CPU second and per wall second of each fn, repeats interleaved (fair under load).
+
+    CPU time is the calling thread's (`thread_time`): after a 2-thread call numba's OpenMP workers spin
+    for a while, and `process_time` charged that spinning to the next 1-thread route (~20 % measured)."""
     cpu = {k: np.inf for k in fns}
     wall = {k: np.inf for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
-            t, tw = time.process_time(), time.perf_counter()
+            t, tw = time.thread_time(), time.perf_counter()
             fn()
-            cpu[k] = min(cpu[k], time.process_time() - t)
+            cpu[k] = min(cpu[k], time.thread_time() - t)
             wall[k] = min(wall[k], time.perf_counter() - tw)
     return {k: n_items / cpu[k] for k in fns}, {k: n_items / wall[k] for k in fns}
 
 
-BEFORE = "62cecce"  # main before this change: the fixed-window kernel, grains in file order, one frame a call
+BEFORE = "6b12ee8"  # main before this change: the window reshaped once per grain inside `_row_weights`
 ROUTES = (  # (variant, route, frames at once, threads); "old" is the kernel module at BEFORE
     ("old", "old", False, 1), ("clipped", "clipped", False, 1), ("window", "window", False, 1), ("rows", "rows", False, 1),
     ("auto_new", "auto", False, 1), ("auto_frames_1_thread", "auto", True, 1), ("auto_frames_2_threads", "auto", True, 2))
@@ -165,6 +172,53 @@ def _deposit_rates(W, H, d, n):
     return out
 
 
+def _ab_paired(fa, fb, clock, reps):
+    """Median and quartiles of time(fa) / time(fb) over ABBA-ordered pairs, and each one's best time."""
+    ratios, best = [], [np.inf, np.inf]
+    for _ in range(reps):
+        ts = [0.0, 0.0]
+        for j in (0, 1, 1, 0):
+            t = clock()
+            (fa, fb)[j]()
+            dt = clock() - t
+            ts[j] += dt
+            best[j] = min(best[j], dt)
+        ratios.append(ts[0] / ts[1])
+    return np.percentile(ratios, [25, 50, 75]), best
+
+
+def _mixed_precision(W, H, d, n, reps=15):
+    """Lucy's weights in float32 (cg_mixed) against the same loop in double: 1 thread (thread CPU) and the
+    frames split over 2 threads (wall), ABBA-paired, 3 and 6 fields; the fields' difference over 20 frames
+    relative to each field's largest value, and each frame's mass against the grain count."""
+    grid = Grid(W, H, 64, 64)
+    F = 20
+    rng = np.random.default_rng(0)
+    x, z, a = rng.uniform(0, W, (F, n)), rng.uniform(0, H, (F, n)), rng.normal(size=(F, n, 6))
+    a[..., 0] = 1.0  # unit masses: the deposited mass must be n per frame
+    out = {}
+    for nf in (3, 6):
+        aa, names, r = np.ascontiguousarray(a[..., :nf]), NAMES[:nf], {}
+        route = Depositor(grid, "lucy", 2.0 * d, names, threads=1).deposit_frames(x, z, aa)
+        for threads, clock in ((1, time.thread_time), (2, time.perf_counter)):
+            dep = Depositor(grid, "lucy", 2.0 * d, names, threads=threads)
+            fd, fm = (lambda: cg_mixed.deposit_frames(dep, x, z, aa, False)), (lambda: cg_mixed.deposit_frames(dep, x, z, aa, True))
+            dbl, mix = fd(), fm()
+            q, best = _ab_paired(fd, fm, clock, reps)
+            r[f"{threads}_thread"] = {"double_particle_frames_per_s": n * F / best[0], "mixed_particle_frames_per_s": n * F / best[1],
+                                      "mixed_over_double_paired_median": q[1], "quartiles": [q[0], q[2]],
+                                      "clock": "thread CPU" if threads == 1 else "wall", "load_average_1": os.getloadavg()[0]}
+        rel = np.abs(mix - dbl) / np.max(np.abs(dbl), axis=(0, 2, 3))[None, :, None, None]
+        r["max_rel_difference_by_field"] = dict(zip(names, np.max(rel, axis=(0, 2, 3)).tolist()))
+        r["median_rel_difference_by_field"] = dict(zip(names, np.median(rel, axis=(0, 2, 3)).tolist()))
+        r["control_double_vs_stage_route"] = float(np.max(np.abs(dbl - route)) / np.max(np.abs(route)))
+        dA = grid.dx * grid.dz
+        r["mass_rel_error_max"] = {"mixed": float(np.max(np.abs(mix[:, 0].sum(axis=(1, 2)) * dA / n - 1))),
+                                   "double": float(np.max(np.abs(dbl[:, 0].sum(axis=(1, 2)) * dA / n - 1)))}
+        out[f"lucy_{nf}_fields"] = r
+    return out
+
+
 @nb.njit(cache=False, nogil=True, fastmath=True)
 def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, rows, ox, oz, win, g):
     """A route's weight evaluation alone (no accumulation) for every particle inside the padded grid."""
@@ -175,9 +229,21 @@ def _weights_only(px, pz, x0, z0, dx, dz, c, w, kind, rows, ox, oz, win, g):
         k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
         l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
         if rows:
-            s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, True, win, ox, oz, g)
+            s += _row_weights(px[i], pz[i], k0, l0, x0, z0, dx, dz, c, w, kind, True, win, flat, ox, oz, g)
         else:
             s += _window_weights(x0 + k0 * dx - px[i], z0 + l0 * dz - pz[i], c, w, kind, flat, ox, oz)
+    return s
+
+
+@nb.njit(cache=False, nogil=True, fastmath=True)
+def _mixed_weights_only(px, pz, x0, z0, dx, dz, c, ox32, oz32, win):
+    """`_weights_only` of the window with Lucy's weights in float32 (cg_mixed.mixed_weights)."""
+    s = 0.0
+    flat = win.reshape(win.size)
+    for i in range(px.shape[0]):
+        k0 = int(math.ceil((px[i] - c - x0) / dx - 0.5))
+        l0 = int(math.ceil((pz[i] - c - z0) / dz - 0.5))
+        s += cg_mixed.mixed_weights(x0 + k0 * dx - px[i], z0 + l0 * dz - pz[i], c, flat, ox32, oz32)
     return s
 
 
@@ -242,6 +308,9 @@ def _cost_per_particle(W, H, d, n):
         fns[f"{route}/accumulation_only_sorted_by_row"] = lambda win=win, pad=pad: [
             _scatter_only(xs[k], zs[k], a[k], pad, *args, win / win.size) for k in range(F)]
         fns[f"{route}/whole_kernel"] = lambda route=route: _routed(route, dep.deposit_frames, x, z, a)
+    ox32, oz32, win = dep.ox.astype(np.float32), dep.oz.astype(np.float32), dep.win[0].copy()
+    fns["window_mixed/weights_only"] = lambda: [_mixed_weights_only(x[k], z[k], *args, ox32, oz32, win) for k in range(F)]
+    fns["window_mixed/whole_kernel"] = lambda: cg_mixed.deposit_frames(dep, x, z, a, True)
     for fn in fns.values():
         fn()
     cpu, _ = _interleaved(fns, n * F)
@@ -435,6 +504,7 @@ def test_bench_cg(tmp_path):
         "kernel": "lucy w = 2 d (cut-off 4 d, ~83 cells per grain); gaussian w = 1 d (cut-off 3 d)",
         "deposit_particle_frames_per_s": dep,
         "cost_per_particle_lucy_3_fields": _cost_per_particle(W, H, d, n),
+        "mixed_precision_lucy": _mixed_precision(W, H, d, n),
         "target_particle_frames_per_s_rho_massflux": TARGET,
         "target_met_one_core_cpu": bool(dep["cpu"]["lucy_rho_massflux_3_fields"]["auto_frames_1_thread"] >= TARGET),
         "target_met_two_threads_wall": bool(r3["auto_frames_2_threads"] >= TARGET),
@@ -454,6 +524,9 @@ def test_bench_cg(tmp_path):
     print(json.dumps(out, indent=2, default=float))
     assert max(dep["max_rel_difference_vs_direct_sum"].values()) < 1e-12
     assert max(v for r in dep["max_rel_difference_vs_old"].values() for v in r.values()) < 1e-13
+    for r in out["mixed_precision_lucy"].values():  # float32 shape, exact double normalisation
+        assert r["control_double_vs_stage_route"] < 1e-13 and max(r["mass_rel_error_max"].values()) < 1e-13
+        assert 1e-9 < max(r["max_rel_difference_by_field"].values()) < 1e-5
     assert out["moments_add"]["fused_identical_to_numpy"] and out["whole_cg_stage"]["fields_identical_old_new"]
 
 
