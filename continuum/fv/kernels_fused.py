@@ -245,9 +245,9 @@ def _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, 
 
 @numba.njit(**_OPTS)
 def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post):
+                nu, chi, periodic, scan, rowscan, relax, rcoef, post):
     """The stage for grid rows k_lo ≤ k < k_hi (reads Us rows k_lo−2 … k_hi+1). Each output row, while in
-    cache: with `post`, the model's relaxation over [rt, rt + rh] (`_relax_row`); with `scan`, its scan
+    cache: with `post`, the model's relaxation with the coefficients rcoef (`_relax_row`); with `scan`, its scan
     (`scan_row` into rowscan[k])."""
     nz, nx = Us.shape[1], Us.shape[2]
     idx, idz = 1.0 / dx, 1.0 / dz
@@ -267,8 +267,6 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
     FZH = np.empty(3 * (nx + 2))  # and above it
     RB = np.empty(nx)  # the scan's rates and codes of one row
     CB = np.empty(nx)
-    RZ = np.empty((1, nx))  # the relaxation's ρ and vz of one row
-    VZ = np.empty((1, nx))
     # prologue: ring rows k_lo−1 … k_lo+1, the slopes of row k_lo, the z-face below it
     if k_lo == 0:
         for kk in (-1, 0, 1):
@@ -292,7 +290,7 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
         _update_row(U0, Us, out, src, has_src, kk, R, V, W, FX, FZL, FZH, a0, b, d, dt, idx, idz, ax, az,
                     nu, chi, ix2, iz2, ixz, nx)
         if post:
-            _relax_row(relax, out, out, kk, RZ, VZ, rt, rh, rparams, nx)
+            _relax_row(relax, out, out, kk, rcoef, False, nx)
         if scan:
             scan_row(eos, out, kk, RB, CB, rowscan, p, rmax, idx, idz, nx)
         s = 1 - s
@@ -301,11 +299,11 @@ def stage_block(eos, U0, Us, out, src, has_src, k_lo, k_hi, a0, b, d, dt, dx, dz
 
 @numba.njit(**_OPTS)
 def fused_stage(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
-                scan, rowscan, relax, rt, rh, rparams, post):
+                scan, rowscan, relax, rcoef, post):
     """One RK stage on one core: out = (a0·U0 + b·(Us + dt·L(Us))) / d (then relaxed and scanned, see
     `stage_block`)."""
     stage_block(eos, U0, Us, out, src, has_src, 0, Us.shape[1], a0, b, d, dt, dx, dz, ax, az, p, rmax,
-                nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post)
+                nu, chi, periodic, scan, rowscan, relax, rcoef, post)
 
 
 def prefer_openmp() -> str:
@@ -330,12 +328,12 @@ def prefer_openmp() -> str:
 
 @numba.njit(parallel=True, **_OPTS)
 def fused_stage_rows(eos, U0, Us, out, src, has_src, a0, b, d, dt, dx, dz, ax, az, p, rmax, nu, chi, periodic,
-                     scan, rowscan, relax, rt, rh, rparams, post, blocks):
+                     scan, rowscan, relax, rcoef, post, blocks):
     """The same stage with the rows split into `blocks` bands run in parallel (prange)."""
     nz = Us.shape[1]
     for q in numba.prange(blocks):
         stage_block(eos, U0, Us, out, src, has_src, q * nz // blocks, (q + 1) * nz // blocks, a0, b, d, dt,
-                    dx, dz, ax, az, p, rmax, nu, chi, periodic, scan, rowscan, relax, rt, rh, rparams, post)
+                    dx, dz, ax, az, p, rmax, nu, chi, periodic, scan, rowscan, relax, rcoef, post)
 
 
 @numba.njit(inline="always", fastmath=_FM)
@@ -440,46 +438,42 @@ def scan_state(eos, U, p, rmax, idx, idz):
 
 
 @numba.njit(error_model="numpy", boundscheck=False, fastmath=_FM)
-def _relax_row(relax, S, out, kk, RZ, VZ, t, h, params, nx):
-    """out[:, kk] = S[:, kk] after the model's stiff relaxation over h (vz = ρvz/ρ relaxed at frozen ρ by the
-    model's own `relax`, on a (1, nx) row; ρ and ρvx kept); out may be S. Not inlined (see `row_rates`)."""
-    for i in range(nx):
-        RZ[0, i] = S[0, kk, i]
-        VZ[0, i] = S[2, kk, i] / S[0, kk, i]
-    relax(RZ, VZ, t, h, params)
-    for i in range(nx):
-        out[0, kk, i] = S[0, kk, i]
-        out[1, kk, i] = S[1, kk, i]
-        out[2, kk, i] = S[0, kk, i] * VZ[0, i]
+def _relax_row(relax, S, out, kk, rcoef, copy, nx):
+    """out[:, kk] = S[:, kk] after the model's stiff relaxation: its `relax_momentum` with the coefficients
+    rcoef, in place on out's row (ρ and ρvx kept; with `copy`, S's row is copied there first, else out is S).
+    Not inlined (see `row_rates`)."""
+    if copy:
+        for v in range(3):
+            for i in range(nx):
+                out[v, kk, i] = S[v, kk, i]
+    relax(out[0, kk:kk + 1], out[2, kk:kk + 1], rcoef)
 
 
 @numba.njit(**_OPTS)
-def relax_block(relax, U, out, k_lo, k_hi, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+def relax_block(relax, U, out, k_lo, k_hi, rcoef, copy, eos, scan, rowscan, p, rmax, idx, idz):
     """Rows k_lo ≤ k < k_hi of out = U after a model's stiff relaxation over h, row by row in one pass
-    (`_relax_row`; with `scan`, each row scanned as `stage_block` does). out may be U (in place)."""
+    (`_relax_row`; with `scan`, each row scanned as `stage_block` does); `copy` = out is not U."""
     nx = U.shape[2]
-    RZ = np.empty((1, nx))
-    VZ = np.empty((1, nx))
     RB = np.empty(nx)
     CB = np.empty(nx)
     for k in range(k_lo, k_hi):
-        _relax_row(relax, U, out, k, RZ, VZ, t, h, params, nx)
+        _relax_row(relax, U, out, k, rcoef, copy, nx)
         if scan:
             scan_row(eos, out, k, RB, CB, rowscan, p, rmax, idx, idz, nx)
 
 
 @numba.njit(**_OPTS)
-def relax_state(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz):
+def relax_state(relax, U, out, rcoef, copy, eos, scan, rowscan, p, rmax, idx, idz):
     """The whole grid of `relax_block` on one core."""
-    relax_block(relax, U, out, 0, U.shape[1], t, h, params, eos, scan, rowscan, p, rmax, idx, idz)
+    relax_block(relax, U, out, 0, U.shape[1], rcoef, copy, eos, scan, rowscan, p, rmax, idx, idz)
 
 
 @numba.njit(parallel=True, **_OPTS)
-def relax_state_rows(relax, U, out, t, h, params, eos, scan, rowscan, p, rmax, idx, idz, blocks):
+def relax_state_rows(relax, U, out, rcoef, copy, eos, scan, rowscan, p, rmax, idx, idz, blocks):
     """The same with the rows split into `blocks` bands run in parallel (rows are independent: no halo)."""
     nz = U.shape[1]
     for q in numba.prange(blocks):
-        relax_block(relax, U, out, q * nz // blocks, (q + 1) * nz // blocks, t, h, params, eos, scan, rowscan, p,
+        relax_block(relax, U, out, q * nz // blocks, (q + 1) * nz // blocks, rcoef, copy, eos, scan, rowscan, p,
                     rmax, idx, idz)
 
 
@@ -510,7 +504,7 @@ def trapezoid_add_rows(integral, U, Un, h, blocks):
 
 
 @numba.njit(cache=True)
-def no_relax(rho, vz, t, h, params):
+def no_relax(rho, mz, c):
     """The relaxation argument of the stage for a model without one (`post` is then False: never called)."""
     return
 

@@ -87,17 +87,17 @@ class Scheme:
         self._rowscan = np.zeros((grid.nz, 3))  # the fused scan of a step's output, row by row
         self._scanned = None                    # (array, scan result) of the last fused scan, used once
         self._bands = None                      # row bands of the threaded fused stage (set on first use)
-        self._relax_kernel = None               # the model's numba relaxation, for the one-pass kernels
-        relax = getattr(getattr(model, "decl", None), "relax", None)
+        self._relax_kernel = None               # the model's numba relaxation `relax_momentum`, for the one-pass kernels
+        decl = getattr(model, "decl", None)
         if self.fused:
             from continuum.fv.jit import kernel_eos
             from continuum.fv import kernels_fused as kf
-            if getattr(model, "has_relax", False) and hasattr(relax, "py_func"):
-                self._relax_kernel = kernel_eos(relax)
+            if getattr(model, "has_relax", False) and hasattr(getattr(decl, "relax_momentum", None), "py_func"):
+                self._relax_kernel = kernel_eos(decl.relax_momentum)
             # what the stage passes as its relaxation: the model's (always, so one compilation per model serves
             # stages with and without it), or a no-op for a model without one
-            self._stage_relax = (self._relax_kernel or kernel_eos(kf.no_relax),
-                                 np.asarray(model.relax_params if self._relax_kernel else np.zeros(1), dtype=np.float64))
+            self._stage_relax = self._relax_kernel or kernel_eos(kf.no_relax)
+            self._no_coef = np.zeros(1)
 
     # ------------------------------------------------------------------ operators
     def rhs(self, U: np.ndarray, t: float, out: np.ndarray, viscous: bool) -> np.ndarray:
@@ -168,10 +168,10 @@ class Scheme:
             src = self._L
             src[...] = 0.0
             self.forcing(t, Us, src)
-        rt, rh = (float(relax_after[0]), float(relax_after[1])) if relax_after is not None else (0.0, 0.0)
+        coef = self._no_coef if relax_after is None else m.relax_coefficients(*relax_after)
         args = (self.k.eos, U0, Us, out, src, src is not self._no_src, float(a), float(b), float(d), float(dt),
                 g.dx, g.dz, float(ax), float(az), self.p, self.rmax, nu, m.chi, self.periodic, bool(scan),
-                self._rowscan, *self._stage_relax[:1], rt, rh, self._stage_relax[1], relax_after is not None)
+                self._rowscan, self._stage_relax, coef, relax_after is not None)
         if self.threads > 1:
             kf.fused_stage_rows(*args, self._threads_ready())
         else:
@@ -197,7 +197,7 @@ class Scheme:
         m = self.model
         if self.fused and self._relax_kernel is not None:
             from continuum.fv import kernels_fused as kf
-            args = (self._relax_kernel, U, out, float(t), float(h), m.relax_params, self.k.eos, bool(scan),
+            args = (self._relax_kernel, U, out, m.relax_coefficients(t, h), out is not U, self.k.eos, bool(scan),
                     self._rowscan, self.p, self.rmax, self.idx, self.idz)
             if self.threads > 1:
                 kf.relax_state_rows(*args, self._threads_ready())
@@ -207,10 +207,7 @@ class Scheme:
             return out
         if out is not U:
             out[...] = U
-        vx, vz = np.divide(out[1], out[0], out=self.u), np.divide(out[2], out[0], out=self.w)
-        m.relax(out[0], vx, vz, t, h)
-        np.multiply(out[0], vx, out=out[1])
-        np.multiply(out[0], vz, out=out[2])
+        m.relax_momentum(out[0], out[1], out[2], t, h)
         self._scanned = None
         return out
 

@@ -19,7 +19,9 @@ A model file is pure data plus small laws (importable without the solver, and wi
     def rest_acceleration(rho, values, gamma)   # default body_force(0, gamma)[1]
     def grid_criterion(model, grid, periodic_x, key_prefix)  # default: one cell per Stokes layer
     def resolution(model, width, height)  # the grid of `--grid auto` (default: one cell per Stokes layer)
-    relaxation (model B): relax(rho, vz, t, h, params) (a law, in place), relax_parameters(values, gamma),
+    relaxation (model B): relax_coefficients(t, h, params) -> c and relax_momentum(rho, mz, c) (laws; the
+                          exact update of ρvz over [t, t+h], in place on 2D arrays, a grid or one row),
+                          relax_parameters(values, gamma),
                           relaxation_velocity(rho, params) = V0(ρ) of the target V0(ρ)(−1 + Γ sin t)
     energy equation (model C): ENERGY = True; eos(rho, T, params) -> (P, c²) instead, and
                           transport, cooling, wall_loss, pressure_slope (laws of rho, T, params),

@@ -10,8 +10,9 @@ with the flux F built from the model's pressure law P(ρ). A model object suppli
 - `body_force(t)`        → uniform acceleration (ax, az) added to the momentum as ρ a;
 - `nu`, `chi`            → kinematic viscosity and bulk factor of the viscous operator
                            (velocity form: ∂t v = ν[∇²v + χ∇(∇·v)], no slip on the walls);
-- `relax(rho, vx, vz, t, h)` (optional, `has_relax = True`) → exact/implicit update of the
-                           velocities over a step h for a stiff local source (model B);
+- `relax_momentum(rho, mx, mz, t, h)` (optional, `has_relax = True`) → exact/implicit update of the
+                           momenta over a step h for a stiff local source, in place (model B); by default
+                           through the velocity hook `relax(rho, vx, vz, t, h)`;
 - `rest_acceleration(rho)` → acceleration of the state at rest (for the initial profile);
 - `rho_max`              → the density the pressure law forbids reaching (inf if none);
 - `validate_grid(grid)`  → InputError if the grid cannot resolve the model.
@@ -104,6 +105,14 @@ class ModelBase:
 
     def relax(self, rho, vx, vz, t: float, h: float) -> None:  # pragma: no cover - model B
         """Advance vx, vz in place over h for the stiff local source (no-op by default)."""
+
+    def relax_momentum(self, rho, mx, mz, t: float, h: float) -> None:
+        """Advance ρvx, ρvz in place over h for the stiff local source (the solver's entry): by default
+        through `relax` on the velocities."""
+        vx, vz = mx / rho, mz / rho
+        self.relax(rho, vx, vz, t, h)
+        np.multiply(rho, vx, out=mx)
+        np.multiply(rho, vz, out=mz)
 
     has_energy = False
     nvar = 3
@@ -205,7 +214,7 @@ class DeclaredModel(ModelBase):
         self.eos_params = np.asarray(decl.eos_parameters(self.values), dtype=np.float64)
         self.nu, self.chi = (float(v) for v in decl.viscosity(self.values))
         self.rho_max = float(decl.rho_max(self.values)) if hasattr(decl, "rho_max") else math.inf
-        self.has_relax = hasattr(decl, "relax")
+        self.has_relax = hasattr(decl, "relax_momentum")
         self.relax_params = decl.relax_parameters(self.values, self.gamma) if self.has_relax else None
         self.has_energy = bool(getattr(decl, "ENERGY", False))
         if self.has_energy:
@@ -240,8 +249,19 @@ class DeclaredModel(ModelBase):
             return self.decl.pressure_slope(rho, self.T_initial, self.eos_params)
         return super().rest_c2(rho)
 
+    def relax_coefficients(self, t: float, h: float) -> np.ndarray:
+        """The declaration's coefficients of the relaxation over [t, t+h] (what `relax_momentum` takes)."""
+        return self.decl.relax_coefficients(float(t), float(h), self.relax_params)
+
+    def relax_momentum(self, rho, mx, mz, t: float, h: float) -> None:
+        """The declaration's `relax_momentum` (ρvx is not relaxed)."""
+        self.decl.relax_momentum(rho, mz, self.relax_coefficients(t, h))
+
     def relax(self, rho, vx, vz, t: float, h: float) -> None:
-        self.decl.relax(rho, vz, float(t), float(h), self.relax_params)
+        """The velocity form of `relax_momentum` (vz to round-off of the momentum update)."""
+        mz = rho * vz
+        self.relax_momentum(rho, None, mz, t, h)
+        np.divide(mz, rho, out=vz)
 
     def resolution_cells(self, width: float, height: float) -> tuple[int, int]:
         own = getattr(self.decl, "resolution", None)

@@ -106,27 +106,40 @@ def relax_factors(t, h, tau, gamma):
 
 
 @law
-def relax(rho, vz, t, h, params):
-    """Exact update of vz (2D, in place) over [t, t+h] for dvz/ds = (V(ρ, s) − vz)/τ at frozen ρ.
+def relax_coefficients(t, h, params):
+    """c = [a, gain, ρc, β] of the exact update over [t, t+h] (`relax_factors`), for `relax_momentum`:
+    computed once per relaxation, not once per row of a fused stage."""
+    a, gain = relax_factors(t, h, params[0], params[1])
+    c = np.empty(4)
+    c[0], c[1], c[2], c[3] = a, gain, params[2], params[3]
+    return c
+
+
+@law
+def relax_momentum(rho, mz, c):
+    """Exact update of vz = mz/ρ at frozen ρ for dvz/ds = (V(ρ, s) − vz)/τ over the interval of c (from
+    `relax_coefficients`): mz ← ρ (a mz/ρ + V0(ρ) gain), in place, on 2D arrays (the grid or one row).
 
     The β branch is taken once, outside the cell loops (inside them it kept the loop scalar)."""
-    a, gain = relax_factors(t, h, params[0], params[1])
+    a, gain, rc, beta = c[0], c[1], c[2], c[3]
     if a == 1.0 and gain == 0.0:
         return
     nz, nx = rho.shape
-    rc, beta = params[2], params[3]
     if beta == 0.5:
         for k in range(nz):
             for i in range(nx):
-                vz[k, i] = a * vz[k, i] + np.sqrt(np.maximum(rc - rho[k, i], 0.0)) * gain
+                r = rho[k, i]
+                mz[k, i] = r * (a * (mz[k, i] / r) + np.sqrt(np.maximum(rc - r, 0.0)) * gain)
     elif beta == 1.0:
         for k in range(nz):
             for i in range(nx):
-                vz[k, i] = a * vz[k, i] + np.maximum(rc - rho[k, i], 0.0) * gain
+                r = rho[k, i]
+                mz[k, i] = r * (a * (mz[k, i] / r) + np.maximum(rc - r, 0.0) * gain)
     else:
         for k in range(nz):
             for i in range(nx):
-                vz[k, i] = a * vz[k, i] + np.maximum(rc - rho[k, i], 0.0) ** beta * gain
+                r = rho[k, i]
+                mz[k, i] = r * (a * (mz[k, i] / r) + np.maximum(rc - r, 0.0) ** beta * gain)
 
 
 def rest_acceleration(rho, values: dict, gamma: float):

@@ -116,14 +116,23 @@ RK = {"explicit": ((0.0, 1.0, 1.0, 0.0), (0.75, 0.25, 1.0, 1.0), (1.0, 2.0, 3.0,
       "explicit-rk2": ((0.0, 1.0, 1.0, 0.0), (1.0, 1.0, 2.0, 1.0))}  # (a, b, d, stage time / dt)
 
 
+@functools.lru_cache(maxsize=1)
+def previous_relax_law():
+    """Model B's relaxation as BEFORE declared it, `relax(rho, vz, t, h, params)` on velocity rows (what its
+    kernels call once per row), loaded from git as `previous_kernels` is."""
+    from continuum.fv.jit import kernel_eos
+    return kernel_eos(module_at(BEFORE, "continuum/models/model_b.py", "model_b_before").relax)
+
+
 def previous_step(ko, sch, U, t, dt, integrator="explicit"):
     """A step + its scan as BEFORE's time loop did it: the previous stages (the scan in the last one), and for
     model B the previous three-sweep relaxation before and (with the scan) after."""
     m, vz, rs = sch.model, sch.w, sch._rowscan
     relax = m.has_relax
+    old_relax = previous_relax_law() if relax else None
 
     def relaxed(V, out, tt, h, scan):
-        ko.relax_state(sch._relax_kernel, V, out, vz, tt, h, m.relax_params, sch.k.eos, scan, rs, sch.p, sch.rmax,
+        ko.relax_state(old_relax, V, out, vz, tt, h, m.relax_params, sch.k.eos, scan, rs, sch.p, sch.rmax,
                        sch.idx, sch.idz)
         return out
     if relax:

@@ -83,14 +83,14 @@ def test_V0_cutoff_and_kink(case):
         assert np.all(np.isfinite(v0))
         assert np.all(v0[3:] == 0.0)
         assert v0[:3] == pytest.approx((0.6 - rho[:3]) ** beta)
-        R = np.repeat(rho[None, :], 2, axis=0)
-        vz = np.full_like(R, 0.4)
-        vx = np.zeros_like(R)
-        m.relax(R, vx, vz, 0.7, 0.3)
+        R = np.repeat(rho[None, 1:], 2, axis=0)  # relax acts on ρvz: a cell needs ρ > 0 (the scan's first check)
+        mz = R * 0.4
+        mx = np.full_like(R, 0.1)
+        m.relax_momentum(R, mx, mz, 0.7, 0.3)
         a, gain = relax_factors(0.7, 0.3, m.tau, m.gamma)
-        assert np.all(vz[:, 3:] == a * 0.4)  # V = 0: pure decay towards the box velocity
-        assert vz[:, :3] == pytest.approx(np.broadcast_to(a * 0.4 + v0[:3] * gain, (2, 3)))
-        assert np.all(vx == 0.0)
+        assert np.all(mz[:, 2:] == R[:, 2:] * (a * (R[:, 2:] * 0.4 / R[:, 2:])))  # V = 0: pure decay to the box
+        assert mz[:, :2] / R[:, :2] == pytest.approx(np.broadcast_to(a * 0.4 + v0[1:3] * gain, (2, 2)))
+        assert np.all(mx == 0.1)  # ρvx is not relaxed
 
 
 class _ModelA0(ModelBase):
