@@ -488,23 +488,61 @@ def stability_map(case):
     return rows
 
 
+KNEE_TOL = 0.01  # the knee: the cheapest setting whose error against the finest run is within 1 %
+
+
+def speed_accuracy_errors(rows):
+    """Each row's errors against the 192² run: ρ and ρvz (relative L1 of the phase-resolved fields) and ψ
+    (relative error of the cycle-mean circulation max|ψ|)."""
+    return {"rho": [r["err_rho"] for r in rows], "jz": [r["err_jz"] for r in rows],
+            "psi": [abs(r["circulation"] - r["circulation_ref"]) / r["circulation_ref"] for r in rows]}
+
+
+def speed_accuracy_knees(rows, tol=KNEE_TOL):
+    """Per error measure, the cheapest row (wall time) within tol of the finest run, or None if none is."""
+    errs = speed_accuracy_errors(rows)
+    knees = {}
+    for var, e in errs.items():
+        ok = [(r["wall_s"], i) for i, r in enumerate(rows) if e[i] <= tol]
+        knees[var] = None if not ok else {**rows[min(ok)[1]], "error": e[min(ok)[1]]}
+    return knees
+
+
 def plot_speed_accuracy(rows, path):
+    """Error against wall time per integrator, one panel per measure, the knee ringed (or 'none within 1 %')."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    errs, knees = speed_accuracy_errors(rows), speed_accuracy_knees(rows)
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
+    names = {"rho": "relative L1 error of phase-resolved ρ", "jz": "relative L1 error of phase-resolved ρv_z",
+             "psi": "relative error of the circulation max|ψ|"}
     for integ, cfl, mk in (("explicit", 0.4, "o-"), ("imex", 0.4, "s-"), ("imex", 0.8, "^-")):
-        sel = [r for r in rows if r["integrator"] == integ and r["cfl"] == cfl]
-        for a, var in zip(ax, ("err_rho", "err_jz")):
-            a.loglog([r["wall_s"] for r in sel], [r[var] for r in sel], mk, label=f"{integ}, cfl {cfl}")
-            for r in sel:
-                a.annotate(f"{r['n']}²", (r["wall_s"], r[var]), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    for a, var in zip(ax, ("rho", "jz")):
+        idx = [i for i, r in enumerate(rows) if r["integrator"] == integ and r["cfl"] == cfl]
+        for a, var in zip(ax, names):
+            a.loglog([rows[i]["wall_s"] for i in idx], [errs[var][i] for i in idx], mk, label=f"{integ}, cfl {cfl}")
+            for i in idx:
+                a.annotate(f"{rows[i]['n']}²", (rows[i]["wall_s"], errs[var][i]), fontsize=7, xytext=(3, 3),
+                           textcoords="offset points")
+    for a, var in zip(ax, names):
+        a.axhline(KNEE_TOL, color="red", lw=0.8, ls=":")
+        k = knees[var]
+        if k is None:
+            a.text(0.03, 0.25, f"no setting within {KNEE_TOL:.0%} (dotted): no knee", transform=a.transAxes,
+                   color="red", fontsize=8)
+        else:
+            a.loglog(k["wall_s"], k["error"], "o", ms=15, mfc="none", mec="red", mew=1.5)
+            lo, hi = np.log(a.get_xlim())
+            left = (np.log(k["wall_s"]) - lo) / (hi - lo) < 0.5  # label on the side with room
+            a.annotate(f"knee: {k['integrator']}, cfl {k['cfl']:g}, {k['n']}²", (k["wall_s"], k["error"]),
+                       xytext=(10, -16) if left else (-14, 2), textcoords="offset points", color="red", fontsize=8,
+                       ha="left" if left else "right")
         a.set_xlabel("wall time [s] (1 cycle, 1 core, shared machine)")
-        a.set_ylabel(f"relative L1 error of phase-resolved {var} vs 192²")
-        a.legend(fontsize=8)
+        a.set_ylabel(f"{names[var]} vs 192²")
+        a.legend(fontsize=8, loc="upper right")
         a.grid(True, which="both", alpha=0.3)
-    fig.suptitle("Model A, paper case (T = R = 10, L = 10, Γ = 1.2): speed vs accuracy")
+    fig.suptitle(f"Model A, paper case (T = R = 10, L = 10, Γ = 1.2): speed vs accuracy "
+                 f"(knee: cheapest within {KNEE_TOL:.0%} of the 192² run, dotted)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -640,7 +678,8 @@ def test_bench_continuum_study():
     sa, sa_ref = speed_accuracy(case)
     smap = stability_map(case)
     _merge_json({"integrator_study": study, "speed_accuracy": sa, "speed_accuracy_ref": sa_ref,
-                 "stability_map": smap, "study_wall_s": time.perf_counter() - t0})
+                 "speed_accuracy_knees": speed_accuracy_knees(sa), "stability_map": smap,
+                 "study_wall_s": time.perf_counter() - t0})
     FIG.mkdir(parents=True, exist_ok=True)
     plot_speed_accuracy(sa, FIG / "continuum_speed_accuracy.png")
     plot_stability_map(smap, FIG / "continuum_stability_map.png")
