@@ -128,6 +128,20 @@ def _route_fns(grid, w, x, z, a):
     return fns
 
 
+def _paired(fns, reps=9):
+    """The two ratios that matter, as medians of ABBA pairs [quartile, median, quartile] (robust to a machine
+    whose speed drifts between minutes): new over old, one frame a call (thread CPU), and the frames route on
+    2 threads over 1 (wall)."""
+    out = {}
+    for label in sorted({k.split("/")[0] for k in fns}):
+        f = {v: fns[f"{label}/{v}"] for v in ("old", "auto_new", "auto_frames_1_thread", "auto_frames_2_threads")}
+        q1, _ = _ab_paired(f["old"], f["auto_new"], time.thread_time, reps)
+        q2, _ = _ab_paired(f["auto_frames_1_thread"], f["auto_frames_2_threads"], time.perf_counter, reps)
+        out[label] = {"auto_new_over_old_thread_cpu": list(q1), "2_threads_over_1_thread_wall": list(q2),
+                      "load_average_1": os.getloadavg()[0]}
+    return out
+
+
 def _deposit_rates(W, H, d, n):
     """Every route on the same 20 frames, repeats interleaved; CPU and wall rates, ratios, differences."""
     w = 2.0 * d
@@ -142,7 +156,7 @@ def _deposit_rates(W, H, d, n):
         ref = fns[f"{label}/old"]()
         diff.setdefault(label, {})[variant] = float(np.max(np.abs(fn() - ref)) / np.max(np.abs(ref)))
     cpu, wall = _interleaved(fns, n * F)
-    out = {"cpu": {}, "wall": {}, "max_rel_difference_vs_old": diff}
+    out = {"cpu": {}, "wall": {}, "max_rel_difference_vs_old": diff, "paired": _paired(fns)}
     for key in fns:
         label, variant = key.split("/")
         out["cpu"].setdefault(label, {})[variant] = cpu[key]
