@@ -229,13 +229,16 @@ def _frames_block(X, Z, A, out, pad, x0, z0, dx, dz, c, w, kind, rows, ox, oz, w
     """Frames f0..f1: X[f], Z[f], A[f] → out[f] (folded) through one padded grid and one scratch.
 
     rows: `_deposit_rows` (else `_deposit_window`, whose ox, oz, win are then passed);
-    fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`.
+    fold = (px, pz, nx, nz, sx..., sz...) as in `_fold`. win, g, buf give the scratch's shapes: the block
+    allocates its own, because two threads' windows side by side in one array share a cache line (11 × 12
+    doubles = 16.5 lines) that both rewrite for every grain (2 threads 1.41-1.56x slower for Lucy).
     """
     n = X.shape[1]
     nf = A.shape[2]
     gpx, gpz, nx, nz = int(fold[0]), int(fold[1]), int(fold[2]), int(fold[3])
     sx = fold[4:4 + nf]
     sz = fold[4 + nf:4 + 2 * nf]
+    win, g, buf = np.empty(win.shape), np.empty(g.shape), np.empty(buf.shape)  # this thread's own
     for f in range(f0, f1):
         pad[:] = 0.0
         if rows:
