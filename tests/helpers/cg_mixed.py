@@ -44,6 +44,7 @@ def _block(X, Z, A, out, pad, x0, z0, dx, dz, c, w, mixed, ox, oz, ox32, oz32, w
     gpx, gpz, nx, nz = int(fold[0]), int(fold[1]), int(fold[2]), int(fold[3])
     NZ, NX = pad.shape[1], pad.shape[2]
     SZ, SX = win.shape
+    win, buf = np.empty(win.shape), np.empty(buf.shape)  # this thread's own (as kernels._frames_block)
     flat = win.reshape(SZ * SX)
     dA = dx * dz
     for f in range(f0, f1):
