@@ -477,30 +477,31 @@ def relax_state_rows(relax, U, out, rcoef, copy, eos, scan, rowscan, p, rmax, id
                     rmax, idx, idz)
 
 
+@numba.njit(inline="always", error_model="numpy", boundscheck=False)
+def _trapezoid_block(integral, U, Un, h, k_lo, k_hi):
+    """integral += h·(U + Un) on rows k_lo ≤ k < k_hi (no fastmath: rounded as numpy rounds it)."""
+    for v in range(U.shape[0]):
+        for k in range(k_lo, k_hi):
+            a, u, w = integral[v, k], U[v, k], Un[v, k]
+            for i in range(U.shape[2]):
+                a[i] += h * (u[i] + w[i])
+
+
 @numba.njit(cache=True, error_model="numpy", boundscheck=False)
 def trapezoid_add(integral, U, Un, h):
     """integral += h·(U + Un) in one pass, rounded as numpy rounds `integral += h * (U + Un)` (no fastmath,
     so no fused multiply-add: the time loop's averages stay bitwise those of the numpy expression, which
     made two temporaries of the state and three passes over it: 9 % of a step at 128², measured)."""
-    nv, nz, nx = U.shape
-    for v in range(nv):
-        for k in range(nz):
-            a, u, w = integral[v, k], U[v, k], Un[v, k]
-            for i in range(nx):
-                a[i] += h * (u[i] + w[i])
+    _trapezoid_block(integral, U, Un, h, 0, U.shape[1])
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy", boundscheck=False)
 def trapezoid_add_rows(integral, U, Un, h, blocks):
     """`trapezoid_add` with the rows split into `blocks` bands run in parallel (the same operations per element,
     so the same bits): on two threads it would otherwise be a serial part of every step."""
-    nv, nz, nx = U.shape
+    nz = U.shape[1]
     for q in numba.prange(blocks):
-        for v in range(nv):
-            for k in range(q * nz // blocks, (q + 1) * nz // blocks):
-                a, u, w = integral[v, k], U[v, k], Un[v, k]
-                for i in range(nx):
-                    a[i] += h * (u[i] + w[i])
+        _trapezoid_block(integral, U, Un, h, q * nz // blocks, (q + 1) * nz // blocks)
 
 
 @numba.njit(cache=True)
