@@ -257,12 +257,6 @@ class DeclaredModel(ModelBase):
         """The declaration's `relax_momentum` (ρvx is not relaxed)."""
         self.decl.relax_momentum(rho, mz, self.relax_coefficients(t, h))
 
-    def relax(self, rho, vx, vz, t: float, h: float) -> None:
-        """The velocity form of `relax_momentum` (vz to round-off of the momentum update)."""
-        mz = rho * vz
-        self.relax_momentum(rho, None, mz, t, h)
-        np.divide(mz, rho, out=vz)
-
     def resolution_cells(self, width: float, height: float) -> tuple[int, int]:
         own = getattr(self.decl, "resolution", None)
         if own is None:
