@@ -265,12 +265,15 @@ def _deposit_frames(X, Z, A, out, pads, x0, z0, dx, dz, c, w, kind, rows, ox, oz
 
 @nb.njit(cache=True, fastmath=True, nogil=True, parallel=True)
 def _deposit_threads(px, pz, a, outs, x0, z0, dx, dz, c, w, kind, ox, oz, wins, gs, bufs):
-    """`_deposit_rows` for one frame with the particles split into outs.shape[0] parts, one grid each (prange)."""
+    """`_deposit_rows` for one frame with the particles split into outs.shape[0] parts, one grid each (prange).
+
+    wins, gs, bufs give the scratch's shapes: each thread allocates its own, as `_frames_block` does (scratch
+    side by side in one array shares cache lines between the threads)."""
     nt = outs.shape[0]
     n = px.shape[0]
     for t in nb.prange(nt):
-        _deposit_rows(px, pz, a, outs[t], x0, z0, dx, dz, c, w, kind, ox, oz, wins[t], gs[t], bufs[t],
-                      t * n // nt, (t + 1) * n // nt)
+        _deposit_rows(px, pz, a, outs[t], x0, z0, dx, dz, c, w, kind, ox, oz, np.empty(wins.shape[1:]),
+                      np.empty(gs.shape[1:]), np.empty(bufs.shape[1:]), t * n // nt, (t + 1) * n // nt)
 
 
 @nb.njit(cache=True, nogil=True)
