@@ -54,6 +54,14 @@ def descendants(pid: int) -> set[int]:
     return kids
 
 
+def command_name(pid: int) -> str:
+    """A process's name from /proc, or "" if it ended between being listed and being read."""
+    try:
+        return Path(f"/proc/{pid}/comm").read_text(errors="replace")
+    except OSError:
+        return ""
+
+
 def not_loopback(rows, pids) -> list:
     bad = []
     for addr, pid, name in rows:
@@ -82,8 +90,7 @@ def test_dem_listens_on_loopback_only(tmp_path, np_):
     try:
         while proc.poll() is None:
             tree = descendants(proc.pid)
-            seen |= {n for n in tree if Path(f"/proc/{n}/comm").is_file() and
-                     "liggghts" in Path(f"/proc/{n}/comm").read_text(errors="replace")}
+            seen |= {n for n in tree if "liggghts" in command_name(n)}
             bad += not_loopback(listeners(), tree)
             time.sleep(0.5)
     finally:
@@ -154,3 +161,11 @@ def test_several_ranks_with_namespace_do_not_warn(tmp_path, monkeypatch, capsys)
     cmd = runner.command("liggghts", "in.deck", "log.x", 2)
     assert cmd[0] == str(fake / "unshare") and str(fake / "mpirun") in cmd
     assert not capsys.readouterr().err
+
+
+def test_command_name_of_an_ended_process_is_empty():
+    """The DEM probe polls /proc while processes come and go; one that ended reads as "", not an error."""
+    done = subprocess.Popen(["true"])
+    done.wait()
+    assert command_name(done.pid) == ""
+    assert command_name(os.getpid()).strip() != ""
