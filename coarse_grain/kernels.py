@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import os
 
-import numba as nb
+from granconv.numba_import import numba as nb
 import numpy as np
 
 from coarse_grain.kernel_spec import KERNEL_STD, KERNELS, PARITY_X, PARITY_Z, cutoff, kind_code  # noqa: F401

@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass, asdict, field
 
 import numpy as np
-from numba import njit
+from granconv.numba_import import njit
 
 from granconv.errors import InputError, SolverBlowUp
 

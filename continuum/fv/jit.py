@@ -36,7 +36,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 
-import numba
+from granconv.numba_import import numba
 from numba.core import types
 from numba.core.caching import IndexDataCacheFile
 from numba.core.dispatcher import Dispatcher

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from granconv.numba_import import numba
 import numpy as np
 
 from continuum.fv.jit import kernel_eos, tolerant_cache

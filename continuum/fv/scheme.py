@@ -183,7 +183,7 @@ class Scheme:
     def _threads_ready(self) -> int:
         """The number of row bands of the threaded fused kernels, with numba's pool on that many threads
         (the first time: OpenMP's pool, see kernels_fused.prefer_openmp)."""
-        import numba
+        from granconv.numba_import import numba
         if self._bands is None:
             from continuum.fv import kernels_fused as kf
             kf.prefer_openmp()

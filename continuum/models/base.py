@@ -62,7 +62,7 @@ class Law:
     def dispatcher(self):
         """The law compiled by numba with the disk cache (made once, on first use)."""
         if self._dispatcher is None:
-            import numba
+            from granconv.numba_import import numba
 
             self._dispatcher = numba.njit(cache=True)(self.py_func)
         return self._dispatcher

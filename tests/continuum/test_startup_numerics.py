@@ -83,10 +83,11 @@ print(" ".join(mods))
 """
 
 
-def test_a_solve_imports_no_scipy_beyond_numbas_blas():
-    """numba's arraymath imports scipy.linalg (its BLAS) itself; nothing else of scipy is loaded."""
+def test_an_explicit_solve_imports_no_scipy():
+    """No scipy module is loaded, not even scipy.linalg, which numba's BLAS probe would import
+    (granconv.numba_import loads numba's array support without it)."""
     p = subprocess.run([sys.executable, "-c", NO_SCIPY, str(PAPER)], capture_output=True, text=True, cwd=ROOT,
                        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     loaded = set(p.stdout.split())
-    assert not loaded & {"integrate", "optimize", "fft", "special", "sparse", "interpolate"}, loaded
+    assert not loaded & {"integrate", "optimize", "fft", "special", "sparse", "interpolate", "linalg"}, loaded
