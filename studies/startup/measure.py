@@ -29,6 +29,9 @@ FLOORS = {
     "python + numpy + h5py": "import numpy, h5py",
     "python + numpy + h5py + numba": "import numpy, h5py, numba",
     "... + one cached numba call": "import numpy, h5py, sys; sys.path.insert(0, sys.argv[1]); import cachedmod; cachedmod.f(1.0)",
+    "... + one cached numba call, BLAS probe skipped": (   # what granconv.numba_import does, inline (either tree)
+        "import numpy, h5py, sys; sys.modules['scipy.linalg.cython_blas'] = None; import numba.np.arraymath; "
+        "del sys.modules['scipy.linalg.cython_blas']; sys.path.insert(0, sys.argv[1]); import cachedmod; cachedmod.f(1.0)"),
 }
 
 
@@ -95,6 +98,7 @@ def main(argv=None):
     ap.add_argument("new")
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--key", default=None, help="store the run under this key of --out, keeping its other runs")
     a = ap.parse_args(argv)
     res = measure({"old": a.old, "new": a.new}, a.reps)
     print(f"load {res['load_before']} -> {res['load_after']}; least (median) of {a.reps}, wall / CPU s")
@@ -102,9 +106,12 @@ def main(argv=None):
         o, n = row["old"], row["new"]
         print(f"  {c:45s} old {o['wall_min_s']:.2f} ({o['wall_median_s']:.2f}) / {o['cpu_min_s']:.2f}   "
               f"new {n['wall_min_s']:.2f} ({n['wall_median_s']:.2f}) / {n['cpu_min_s']:.2f}   "
-              f"new/old wall {n['wall_min_s'] / o['wall_min_s']:.2f}")
+              f"new/old wall {n['wall_min_s'] / o['wall_min_s']:.2f} CPU {n['cpu_min_s'] / o['cpu_min_s']:.2f}")
     if a.out:
-        Path(a.out).write_text(json.dumps(res, indent=1) + "\n")
+        out = Path(a.out)
+        if a.key:
+            res = {**(json.loads(out.read_text()) if out.exists() else {}), a.key: res}
+        out.write_text(json.dumps(res, indent=1) + "\n")
 
 
 if __name__ == "__main__":
