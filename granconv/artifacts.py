@@ -149,8 +149,9 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr)
 
 
-def set_aside(path: str | os.PathLike, log=None, old_hash: str | None = None) -> Path | None:
-    """Move an existing artifact made from other inputs out of the way (never delete it)."""
+def set_aside(path: str | os.PathLike, log=None, old_hash: str | None = None,
+              why: str = "was made from other inputs") -> Path | None:
+    """Move an existing artifact out of the way (never delete it): made from other inputs, or `why`."""
     p = Path(path)
     if not p.exists():
         return None
@@ -161,7 +162,7 @@ def set_aside(path: str | os.PathLike, log=None, old_hash: str | None = None) ->
         dest = p.with_name(f"{p.stem}.superseded-{old[:8]}-{n}{p.suffix}")
         n += 1
     os.replace(p, dest)
-    (log or _say)(f"granconv: {p} was made from other inputs; kept as {dest.name}")
+    (log or _say)(f"granconv: {p} {why}; kept as {dest.name}")
     return dest
 
 

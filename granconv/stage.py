@@ -341,16 +341,19 @@ class Stage:
                 raise RuntimeError(f"stage {self.name} did not write its declared outputs {missing}")
             record = next(d for d in written if _same_path(d, outs[0]))
             self.check_outputs([record] + [d for d in written if d != record])
-            batch.commit(before_rename=lambda dests: self._set_aside_old(dests, record, batch), last=record)
+            batch.commit(before_rename=lambda dests: self._set_aside_old(dests, record, batch, input_hash), last=record)
         self._adopt_work_dir()
 
-    def _set_aside_old(self, dests: list[Path], record: Path, batch: AtomicBatch) -> None:
-        """Existing outputs made from other inputs move aside (named by the old record's hash);
-        a secondary output identical to its replacement is simply replaced."""
+    def _set_aside_old(self, dests: list[Path], record: Path, batch: AtomicBatch, input_hash: str) -> None:
+        """Existing outputs move aside (named by the old record's hash): made from other inputs, or from
+        the same ones by a forced re-run (said so); a secondary output identical to its replacement is
+        simply replaced."""
         old = stored_hash(record)
+        same = old == input_hash
+        why = "was made from the same inputs (a forced re-run)" if same else "was made from other inputs"
         for d in dests:
             if not d.exists():
                 continue
             if not _same_path(d, record) and filecmp.cmp(d, batch.temporary(d), shallow=False):
                 continue
-            set_aside(d, log=self._emit, old_hash=old)
+            set_aside(d, log=self._emit, old_hash=old, why=why)

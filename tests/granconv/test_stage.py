@@ -38,7 +38,10 @@ def test_up_to_date_output_is_skipped_and_hash_is_known_without_running(tmp_path
     assert st.computed == 0  # asking the hash ran nothing
     again = st.run()
     assert again.skipped and st.computed == 0
-    assert Toy(upstream, out).run(force=True).skipped is False
+    logged = []
+    assert Toy(upstream, out, log=logged.append).run(force=True).skipped is False
+    assert any("was made from the same inputs (a forced re-run); kept as toy.superseded-" in m for m in logged), logged
+    assert not any("other inputs" in m for m in logged), logged
     (out / "toy.txt").unlink()  # a declared output missing: not up to date
     assert Toy(upstream, out).run().skipped is False
 

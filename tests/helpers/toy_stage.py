@@ -19,8 +19,8 @@ class Toy(Stage):
     name = "toy"
     version = 3
 
-    def __init__(self, upstream: Path, out: Path, *, scale=1.0, text="same", fail=None, pause=0.0):
-        super().__init__(log=lambda m: None)
+    def __init__(self, upstream: Path, out: Path, *, scale=1.0, text="same", fail=None, pause=0.0, log=None):
+        super().__init__(log=log or (lambda m: None))
         self.upstream, self.out, self.scale, self.text, self.fail, self.pause = upstream, out, scale, text, fail, pause
         self.computed = 0
 
