@@ -18,6 +18,7 @@ setup: $(VENV)/.installed
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null || \
 	  { $(SUDO) apt-get update -qq && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }; }
 	@liggghts -h >/dev/null 2>&1 </dev/null; command -v liggghts
+	@$(PY) -m compileall -q -j 2 granconv coarse_grain continuum compare dem_cases tests studies >/dev/null  # .pyc once, here: with PYTHONDONTWRITEBYTECODE set, every process would recompile ~45 modules (0.1 s)
 	@$(PY) -m granconv.warmup | tail -1   # numba kernels compiled into their disk caches once, here
 	@$(PY) -c "import granconv; print('granconv', granconv.__version__, 'ready')"
 
