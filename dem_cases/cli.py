@@ -17,6 +17,9 @@ def add_arguments(p) -> None:
     p.add_argument("--np", type=flag("--np", int, 1, 256), default=1, help="MPI ranks for LIGGGHTS (mpirun -np N); default 1")
     p.add_argument("--keep-dumps", action="store_true", help="keep the LIGGGHTS text dumps after ingest")
     p.add_argument("--force", action="store_true", help="rerun even if particles.h5 is up to date")
+    p.add_argument("--walls", choices=("primitive", "mesh"), default=None,
+                   help="box frame: primitive planes (default; fast) or the lab frame's six meshes (then the box "
+                        "and lab runs of a case settle to the same packing); the lab frame always uses meshes")
     add_progress_flag(p)
     p.add_argument("--author", help="author recorded in particles.h5 (/h5md/author/name); default "
                                     "$GRANCONV_AUTHOR, else the login name")
@@ -25,7 +28,7 @@ def add_arguments(p) -> None:
 def stage_from_args(args):
     from dem_cases.stage import DemStage
 
-    return DemStage(args.case, args.out, np=args.np, keep_dumps=args.keep_dumps)
+    return DemStage(args.case, args.out, np=args.np, keep_dumps=args.keep_dumps, walls=args.walls)
 
 
 def main(args) -> int:

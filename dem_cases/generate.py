@@ -29,6 +29,9 @@ MESH_DIR = "mesh"
 RESTART_PATTERN = "restart.*.bin"  # one file per segment boundary, named by its step
 RESTART_NEXT = "restart.next.bin"  # what a segment writes; renamed to restart.<its end step>.bin once it succeeded
 FACES = ("bottom", "lid", "left", "right", "front", "back")
+# the box frame's primitive wall fix of each face (walls_box.in); a face's index in FACES is its wall id
+PRIMITIVE_FIX = {"bottom": "wz0", "lid": "wz1", "left": "wx0", "right": "wx1", "front": "wy0", "back": "wy1"}
+WALL_STYLES = ("primitive", "mesh")
 
 
 def template_text(name: str) -> str:
@@ -38,7 +41,7 @@ def template_text(name: str) -> str:
 def template_bundle() -> dict:
     """Every template's text (hashed into the stage's input hash)."""
     names = ["vibrated_bed.in", "walls_box.in", "walls_mesh.in", "drive_box.in", "drive_lab.in", "contacts.in", "contact_computes.in", "euler.in",
-             "create.in", "resume.in", "insert.in", "settle.in", "vibrate.in"]
+             "create.in", "resume.in", "insert.in", "settle.in", "vibrate.in", "wall_dump_mesh.in", "wall_dump_box.in"]
     return {n: template_text(n) for n in names}
 
 
@@ -72,6 +75,27 @@ def write_meshes(dem_dir: Path, p: RunPlan) -> None:
         (d / f"{name}.stl").write_text("\n".join(lines) + "\n")
 
 
+def wall_style(frame: str, walls: str | None = None) -> str:
+    """The walls of a run: meshes in the lab frame (they move), primitive planes in the box frame unless
+    `walls = "mesh"` asks for the lab frame's walls there too (then both frames settle identically).
+
+    Primitive planes are ~2.5x cheaper for LIGGGHTS than six meshes, and with `store_force yes` they give
+    every grain-wall contact force too (docs/dem.md, "Contacts"), so contacts no longer need meshes.
+    """
+    if walls not in (None, *WALL_STYLES):
+        raise ValueError(f"walls = {walls!r}; allowed: {', '.join(WALL_STYLES)}")
+    if frame == "lab" and walls == "primitive":
+        raise ValueError("the lab frame moves its walls: they must be meshes")
+    return "mesh" if frame == "lab" else (walls or "primitive")
+
+
+def _wall_dump_vars() -> dict:
+    """The primitive walls' per-grain force columns, in wall-id order (FACES), for wall_dump_box.in."""
+    cols = [f"f_force_{PRIMITIVE_FIX[face]}[{k}]" for face in FACES for k in (1, 2, 3)]
+    return {"wall_force_columns": " ".join(cols), "wall_force_sum": "+".join(f"abs({c})" for c in cols),
+            "wall_force_format": "%d" + " %.10g" * len(cols)}
+
+
 @dataclass(frozen=True)
 class Deck:
     text: str
@@ -79,8 +103,9 @@ class Deck:
 
 
 def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None = None,
-               end_step: int | None = None, restart_out: str = RESTART_NEXT) -> Deck:
-    """The LIGGGHTS input of one segment of the run: box or lab frame, contacts optional.
+               end_step: int | None = None, restart_out: str = RESTART_NEXT, walls: str | None = None) -> Deck:
+    """The LIGGGHTS input of one segment of the run: box or lab frame, contacts optional, walls as
+    `wall_style(p.frame, walls)`.
 
     Without `resume_from` the segment creates the box, inserts and settles the grains and, if
     `end_step` lies beyond the settling (p.pre_steps), vibrates up to it; with `resume_from` (the
@@ -93,7 +118,7 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
     g = case["grains"]
     contacts = bool(case["run"]["record_contacts"])
     lab = p.frame == "lab"
-    uses_mesh = lab or contacts  # wall contacts can only be reported for mesh walls
+    uses_mesh = wall_style(p.frame, walls) == "mesh"
     dmax = max(p.diameters)
     m = 2 * dmax + p.amplitude  # same domain in both frames (identical binning → identical settling)
     K = len(p.diameters)
@@ -127,12 +152,17 @@ def build_deck(case: dict, p: RunPlan, input_hash: str, resume_from: str | None 
         "pair_file": PAIRS, "wall_file": WALLS,
         "euler_dir": EULER_DIR, "euler_cell_relative": _fmt(CELL_SIZE_RELATIVE),
         "virial_file": VIRIAL + (f".{resume_from.split('.')[1]}" if resume_from else ""),
+        "store_force": " store_force yes" if contacts else "",
+        "wall_compute": ("compute cwall all wall/gran/local id force" if uses_mesh else
+                         "# grain-wall contacts: the primitive walls store their force on each grain"),
+        **_wall_dump_vars(),
     }
     sub = lambda name: Template(template_text(name)).substitute(v)  # noqa: E731
     v["start_block"] = sub("resume.in") if resume_from else sub("create.in")
     v["insert_block"] = "# resumed: grains come from the restart file" if resume_from else sub("insert.in")
     v["settle_block"] = "# resumed: insertion and settling were done before the restart" if resume_from else sub("settle.in")
     v["walls"] = sub("walls_mesh.in" if uses_mesh else "walls_box.in")
+    v["wall_dump"] = sub("wall_dump_mesh.in" if uses_mesh else "wall_dump_box.in")
     v["drive"] = sub("drive_lab.in" if lab else "drive_box.in")
     v["contacts"] = sub("contacts.in") if contacts else "# contacts not recorded (run.record_contacts = false)"
     v["contact_computes"] = sub("contact_computes.in") if contacts else ""

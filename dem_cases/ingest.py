@@ -142,6 +142,20 @@ def read_virial(dem_dir: Path, want: np.ndarray, unit_nm: float) -> np.ndarray:
     return out
 
 
+def wall_contacts(columns: list[str], rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(wall id 0..5, grain id, force on the grain in N) of one frame's wall dump, either form:
+    the mesh walls' `dump local` (mesh id, triangle id, grain id, fx fy fz), or the primitive walls'
+    per-grain `dump custom` (id, then fx fy fz of each wall in wall-id order; a wall touching the
+    grain is one whose force is not zero)."""
+    if columns and columns[0] == "id":
+        n_walls = (len(columns) - 1) // 3
+        per_wall = rows[:, 1:].reshape(len(rows), n_walls, 3)
+        touch = np.any(per_wall != 0.0, axis=2)                   # (grains, walls)
+        wall, k = np.nonzero(touch.T)                             # wall-major: all bottom contacts first
+        return wall.astype(np.int64), rows[k, 0].astype(np.int64), per_wall[k, wall]
+    return rows[:, 0].astype(np.int64), rows[:, 2].astype(np.int64), rows[:, 3:6]
+
+
 def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
     """Per-frame contact lists; forces on grain i in paper force units, branch vectors in paper lengths."""
     fu = force_unit_n(units, p.density)
@@ -162,9 +176,7 @@ def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
         branch = (a[:, 0:3] - a[:, 3:6]) / L
         pair_rows.append((i, j, a[:, 8:11] / fu, branch))
         poff.append(poff[-1] + len(i))
-        w = wl.data[wl.offsets[widx[f]]:wl.offsets[widx[f] + 1]]
-        # columns: mesh id, triangle id, grain id, fx fy fz (force on the grain)
-        mesh, gid = w[:, 0].astype(np.int64), w[:, 2].astype(np.int64)
+        mesh, gid, force = wall_contacts(wl.columns, wl.data[wl.offsets[widx[f]]:wl.offsets[widx[f] + 1]])
         r = np.array([row_of[int(g)] for g in gid], dtype=np.int64)
         x = parts["position"][f][r] if len(r) else np.zeros((0, 3))
         W, Y, H = parts["box_edges"]
@@ -172,7 +184,7 @@ def _contacts(dem_dir, p, units, want, parts, pair_name, wall_name) -> dict:
         for m_id, (ax, wall_pos) in enumerate(((2, 0.0), (2, H), (0, 0.0), (0, W), (1, 0.0), (1, Y))):
             sel = mesh == m_id
             br[sel, ax] = wall_pos - x[sel, ax]
-        wall_rows.append((gid, mesh, w[:, 3:6] / fu, br))
+        wall_rows.append((gid, mesh, force / fu, br))
         woff.append(woff[-1] + len(gid))
 
     def cat(rows, k, shape):

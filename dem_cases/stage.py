@@ -32,7 +32,8 @@ from dem_cases.ingest import ingest
 from dem_cases.params import plan
 from dem_cases.runner import find_liggghts, run_liggghts
 
-DEM_STAGE_VERSION = 2  # bump when the ingest or the run protocol changes the output (2: restart-bounded segments)
+DEM_STAGE_VERSION = 3  # bump when the ingest or the run protocol changes the output (2: restart-bounded segments;
+#                        3: box-frame contacts from primitive walls with store_force, not meshes)
 STATE = "run.json"     # CASE_DIR/dem/run.json: input hash and status of the LIGGGHTS run
 
 
@@ -65,17 +66,20 @@ def restart_name(step: int) -> str:
 
 
 class DemStage(Stage):
-    """LIGGGHTS on one case; `np` (MPI ranks) and `keep_dumps` change how, not what: not hashed."""
+    """LIGGGHTS on one case; `np` (MPI ranks) and `keep_dumps` change how, not what: not hashed.
+    `walls = "mesh"` runs a box-frame case with the lab frame's mesh walls (hashed: other output)."""
 
     name = "dem"
     version = DEM_STAGE_VERSION
     scratch = "dem"  # LIGGGHTS works in a directory of its own input hash (granconv.stage.Stage.work_dir)
 
-    def __init__(self, case, out, *, np: int = 1, keep_dumps: bool = False, log=None):
+    def __init__(self, case, out, *, np: int = 1, keep_dumps: bool = False, walls: str | None = None, log=None):
         super().__init__(log=log)
         if isinstance(np, bool) or not isinstance(np, int) or not 1 <= np <= 256:
             raise InputError(f"--np = {np} is invalid; allowed: an integer in [1, 256]")
-        self.case_source, self.out, self.np, self.keep_dumps = case, Path(out), np, keep_dumps
+        if walls not in (None, *gen.WALL_STYLES):
+            raise InputError(f"--walls = {walls!r} is invalid; allowed: one of {', '.join(gen.WALL_STYLES)}")
+        self.case_source, self.out, self.np, self.keep_dumps, self.walls = case, Path(out), np, keep_dumps, walls
 
     @property
     def dem(self) -> Path:
@@ -97,7 +101,13 @@ class DemStage(Stage):
         if self.case["run"]["euler_check"] and self.plan.frame != "box":
             raise InputError(f"run.euler_check = true needs run.frame = \"box\" (got {self.plan.frame!r}): "
                              f"LIGGGHTS's euler cells do not move with the lab-frame walls")
-        return Inputs(case=self.case, settings={"templates": gen.template_bundle()})
+        if self.walls == "primitive" and self.plan.frame == "lab":
+            raise InputError('--walls = "primitive" is invalid for run.frame = "lab": the lab frame moves its '
+                             'walls, so they are meshes; allowed: mesh, or the box frame')
+        settings = {"templates": gen.template_bundle()}
+        if self.walls is not None and self.walls != gen.wall_style(self.plan.frame):  # the default keeps its hash
+            settings["walls"] = self.walls
+        return Inputs(case=self.case, settings=settings)
 
     def _liggghts_done(self, st: dict) -> bool:
         return (st.get("input_hash") == self.input_hash() and st.get("status") == "liggghts_done"
@@ -195,7 +205,8 @@ class DemStage(Stage):
         """One segment: deck, LIGGGHTS, then its restart file renamed to the step it ends at."""
         p, dem = self.plan, self.dem
         start, end = seg
-        deck = gen.build_deck(self.case, p, self.input_hash(), resume_from=self._start_segment(start), end_step=end)
+        deck = gen.build_deck(self.case, p, self.input_hash(), resume_from=self._start_segment(start), end_step=end,
+                              walls=self.walls)
         (dem / gen.INPUT).write_text(deck.text)
         (dem / gen.RESTART_NEXT).unlink(missing_ok=True)
         rs = run_liggghts(dem, gen.INPUT, gen.LOG, gen.SCREEN, p, self.case["derived"]["total_mass_kg"],
@@ -227,7 +238,7 @@ class DemStage(Stage):
             "gamma": p.gamma, "plate_amplitude_m": p.amplitude, "plate_amplitude": p.amplitude / units.length_m,
             "vibration_start_step": p.pre_steps, "dem_wall_time_s": float(stats.get("wall_s") or 0.0),
             "mpi_ranks": int(stats.get("np") or self.np), "plan_json": canonical_json(p.to_attrs()),
-            "walls": "mesh" if (p.frame == "lab" or case["run"]["record_contacts"]) else "primitive",
+            "walls": gen.wall_style(p.frame, self.walls),
             "drive": ("box frame: static walls, body force z*(Gamma sin t - 1)" if p.frame == "box" else
                       "lab frame: walls moved by z_p = Gamma sin t; stored positions are z - z_p (box frame)"),
         }
@@ -270,7 +281,7 @@ class DemStage(Stage):
 
 
 def run_dem(case, out, *, np: int = 1, keep_dumps: bool = False, force: bool = False,
-            progress: bool | None = None, log=None) -> Path:
+            progress: bool | None = None, walls: str | None = None, log=None) -> Path:
     """Run one DEM case (a case file path or a case dict) into OUT/particles.h5 and return that path."""
-    stage = DemStage(case, out, np=np, keep_dumps=keep_dumps, log=log)
+    stage = DemStage(case, out, np=np, keep_dumps=keep_dumps, walls=walls, log=log)
     return stage.run(force=force, progress=progress).outputs[0]

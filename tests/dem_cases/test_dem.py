@@ -103,10 +103,9 @@ def test_missing_liggghts_explained(tmp_path):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, tiny_dem_run):
-    """Two tiny real runs of the same case: lab frame (mesh walls moving) and box frame (mesh walls static).
-
-    Both record contacts, so both use the same mesh walls and the same settled packing;
-    they differ only in how the vibration is applied.
+    """Tiny real runs of the same case: lab frame (mesh walls moving), box frame with the lab frame's
+    mesh walls (static; `--walls mesh`), so that both settle to the same packing and differ only in how
+    the vibration is applied, and the box frame's default run (primitive walls; tests/conftest.py).
     """
     assert HAVE_LIGGGHTS, "LIGGGHTS not installed: run `make setup`"
     tmp = tmp_path_factory.mktemp("dem")
@@ -114,7 +113,9 @@ def runs(tmp_path_factory, tiny_dem_run):
     proc = run_cli("dem", case, "--out", tmp / "lab", "--keep-dumps", timeout=300)
     assert proc.returncode == 0, proc.stderr
     box_case, box, _, _ = tiny_dem_run  # the box-frame run of the same case, shared (tests/conftest.py)
-    return {"lab": (case, tmp / "lab", proc), "box": (box_case, box, None)}
+    mesh = run_cli("dem", box_case, "--out", tmp / "box_mesh", "--walls", "mesh", "--quiet", timeout=300)
+    assert mesh.returncode == 0, mesh.stderr
+    return {"lab": (case, tmp / "lab", proc), "box": (box_case, box, None), "box_mesh": (box_case, tmp / "box_mesh", mesh)}
 
 
 def test_particles_h5_layout_and_grain_count(runs):
@@ -194,8 +195,8 @@ def test_vectorised_reader_equals_mdanalysis_on_the_same_dump(runs):
 def test_box_and_lab_frames_agree_on_the_tiny_case(runs):
     """Same settled packing, same walls; the bed's centre of mass vs phase must match across frames."""
     com = {}
-    for frame in ("lab", "box"):
-        with h5py.File(runs[frame][1] / "particles.h5") as f:
+    for frame, run in (("lab", "lab"), ("box", "box_mesh")):
+        with h5py.File(runs[run][1] / "particles.h5") as f:
             pos = f["particles/all/position/value"][:]
             vel = f["particles/all/velocity/value"][:]
             d = 2 * f["particles/all/radius"][:].mean()
@@ -331,3 +332,38 @@ def test_a_dem_case_runs_from_python_without_the_cli(tiny_dem_run):
     again = []
     assert run_dem(load_case(case), run, log=again.append) == path  # a case dict, same case
     assert "up to date" in again[-1]
+
+
+def test_wall_contacts_read_from_either_wall_dump():
+    """The primitive walls' per-grain dump (id + fx fy fz per wall) and the meshes' local dump give the
+    same (wall id, grain id, force) rows for the same contacts; a wall touches a grain where its force is not 0."""
+    from dem_cases.generate import FACES
+    from dem_cases.ingest import wall_contacts
+
+    per_grain = np.zeros((3, 1 + 3 * len(FACES)))
+    per_grain[:, 0] = [7, 9, 12]                     # grain ids (the dump is sorted by id)
+    per_grain[0, 1:4] = [0.1, 0.0, 2.0]              # grain 7 on the bottom (wall 0)
+    per_grain[0, 13:16] = [0.0, 0.5, 0.0]            # ... and on the front plate (wall 4)
+    per_grain[2, 10:13] = [-1.0, 0.0, 0.25]          # grain 12 on the right wall (wall 3); grain 9 touches none
+    cols = ["id"] + [f"f_force_w[{k}]" for _ in FACES for k in (1, 2, 3)]
+    wall, gid, force = wall_contacts(cols, per_grain)
+    assert wall.tolist() == [0, 3, 4] and gid.tolist() == [7, 12, 7]
+    assert np.array_equal(force, [[0.1, 0.0, 2.0], [-1.0, 0.0, 0.25], [0.0, 0.5, 0.0]])
+    local = np.array([[0, 1, 7, 0.1, 0.0, 2.0], [3, 0, 12, -1.0, 0.0, 0.25], [4, 1, 7, 0.0, 0.5, 0.0]])
+    wall_m, gid_m, force_m = wall_contacts([f"c_cwall[{k}]" for k in range(1, 7)], local)
+    assert wall_m.tolist() == wall.tolist() and gid_m.tolist() == gid.tolist() and np.array_equal(force_m, force)
+
+
+def test_box_frame_contacts_use_primitive_walls_and_record_every_face(runs):
+    """Contacts recorded in the box frame: primitive walls (no mesh in the deck), and the settled bed at
+    rest touches the bottom, both side walls and both plates (wall ids 0, 2, 3, 4, 5) in frame 0."""
+    _, d, _ = runs["box"]
+    deck = (d / "dem" / "in.vibrated_bed").read_text()
+    assert "primitive" in deck and "mesh/surface" not in deck and "store_force yes" in deck
+    with h5py.File(d / "particles.h5") as f:
+        assert f.attrs["walls"] == "primitive"
+        o = f["contacts/wall/offsets"][:]
+        touched = set(f["contacts/wall/wall"][o[0]:o[1]].tolist())
+    assert {0, 2, 3, 4, 5} <= touched and 1 not in touched, touched   # the lid (1) is above the bed
+    with h5py.File(runs["box_mesh"][1] / "particles.h5") as f:
+        assert f.attrs["walls"] == "mesh"
