@@ -215,20 +215,34 @@ def test_lab_vs_box_and_mpi(tmp, size):
 
 
 def test_contact_recording_cost(tmp):
-    """Contacts on (mesh walls + pair/wall local dumps + virial) against off (primitive walls), side by side."""
+    """Contacts on, with the box frame's primitive walls (the default) and with the six mesh walls (the
+    route before: `--walls mesh`), each side by side with the other, and against contacts off."""
     import concurrent.futures as cf
 
     cases = {c: make_case(tmp, f"contacts_{c}", run__record_contacts=c, run__cycles=8) for c in (True, False)}
-    with cf.ThreadPoolExecutor(2) as ex:  # side by side: the same load on both
-        fut = {c: ex.submit(dem, cases[c], tmp / f"contacts_{c}") for c in cases}
-        res = {c: f.result() for c, f in fut.items()}
-    for c, (wall, st, proc) in res.items():
-        assert proc.returncode == 0, proc.stderr
-    on, off = res[True], res[False]
-    RESULTS["contacts"] = {"grains": 761, "cycles": 8, "wall_on_s": on[0], "wall_off_s": off[0],
-                           "wall_ratio": on[0] / off[0],
-                           "vibration_loop_ratio": on[1]["loop_times"][-1] / off[1]["loop_times"][-1],
-                           "settle_loop_ratio": on[1]["loop_times"][0] / off[1]["loop_times"][0]}
+    runs = {"on_primitive": (cases[True], ()), "on_mesh": (cases[True], ("--walls", "mesh")), "off": (cases[False], ())}
+
+    def side_by_side(a, b):  # the same load on both
+        with cf.ThreadPoolExecutor(2) as ex:
+            fut = {k: ex.submit(dem, runs[k][0], tmp / f"contacts_{k}_{a}_{b}", *runs[k][1]) for k in (a, b)}
+            return {k: f.result() for k, f in fut.items()}
+
+    res = {}
+    for a, b in (("on_primitive", "on_mesh"), ("on_primitive", "off")):
+        pair = side_by_side(a, b)
+        for k, (wall, st, proc) in pair.items():
+            assert proc.returncode == 0, proc.stderr
+            res[f"{k} (beside {b if k == a else a})"] = {"wall_s": wall, "vibration_loop_s": sum(st["loop_times"][1:]),
+                                                         "settle_loop_s": st["loop_times"][0]}  # segments: settle, cycles
+    new, old = res["on_primitive (beside on_mesh)"], res["on_mesh (beside on_primitive)"]
+    on, off = res["on_primitive (beside off)"], res["off (beside on_primitive)"]
+    RESULTS["contacts"] = {"grains": 761, "cycles": 8, "runs": res,
+                           "mesh_over_primitive_wall": old["wall_s"] / new["wall_s"],
+                           "mesh_over_primitive_vibration_loop": old["vibration_loop_s"] / new["vibration_loop_s"],
+                           "mesh_over_primitive_settle_loop": old["settle_loop_s"] / new["settle_loop_s"],
+                           "wall_ratio": on["wall_s"] / off["wall_s"],
+                           "vibration_loop_ratio": on["vibration_loop_s"] / off["vibration_loop_s"],
+                           "settle_loop_ratio": on["settle_loop_s"] / off["settle_loop_s"]}
 
 
 def test_zz_write_table():
@@ -261,7 +275,10 @@ def test_zz_write_table():
     if "contacts" in res:
         c = res["contacts"]
         print(f"  contacts recorded / not: wall {c['wall_ratio']:.2f}x, vibration loop {c['vibration_loop_ratio']:.2f}x, "
-              f"settling loop (mesh walls only) {c['settle_loop_ratio']:.2f}x")
+              f"settling loop {c['settle_loop_ratio']:.2f}x")
+        if "mesh_over_primitive_wall" in c:
+            print(f"  contacts with mesh walls / primitive walls: wall {c['mesh_over_primitive_wall']:.2f}x, vibration "
+                  f"loop {c['mesh_over_primitive_vibration_loop']:.2f}x, settling loop {c['mesh_over_primitive_settle_loop']:.2f}x")
     if "timestep" in res:
         t = res["timestep"]
         print(f"  largest stable step: {t['largest_stable_fraction']} of the Rayleigh time "
