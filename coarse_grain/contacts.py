@@ -12,7 +12,7 @@ to round-off.
 Layout read here (written by dem_cases/ingest.py; frames aligned with /particles/all/position):
     /contacts/pair/{offsets (F+1,), i, j (M,) grain ids, force (M,3), branch (M,3)}
         force on grain i by grain j; branch = x_i − x_j
-    /contacts/wall/{offsets (F+1,), i (M,) grain ids, wall (M,) mesh id, force (M,3), branch (M,3)}
+    /contacts/wall/{offsets (F+1,), i (M,) grain ids, wall (M,) wall id 0..5, force (M,3), branch (M,3)}
         force on grain i by the wall; branch = contact point − x_i
     forces in paper force units ρ_s (g/ω²)³ g, lengths in g/ω²; each pair listed once.
 Internally every contact becomes (row of i, f on i, b from the centre of i towards the
