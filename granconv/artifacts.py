@@ -269,6 +269,14 @@ def atomic_paths() -> Iterator[AtomicBatch]:
         raise
 
 
+def remove_stale_temporaries(dest: str | os.PathLike) -> None:
+    """Delete the temporaries a killed writer of `dest` left beside it (`.NAME.*.part`, never read by
+    anyone). Only for a writer that owns `dest` (a stage before its commit, a sweep under its lock)."""
+    d = Path(dest)
+    for part in d.parent.glob(f".{d.name}.*.part"):
+        part.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside `path`; on success it is fsynced and renamed onto `path`."""

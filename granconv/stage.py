@@ -35,7 +35,8 @@ from typing import Any, Callable, ClassVar, Iterator
 import h5py
 
 from granconv.artifacts import (AtomicBatch, artifact_kind, atomic_paths, check_kind, file_hash, json_text,
-                                provenance, set_aside, stored_hash, why_not_writable, write_h5_record)
+                                provenance, remove_stale_temporaries, set_aside, stored_hash, why_not_writable,
+                                write_h5_record)
 from granconv.errors import InputError
 
 
@@ -330,9 +331,8 @@ class Stage:
             return StageRun(self.name, h, outs, skipped=False, result=result)
 
     def _commit(self, result, input_hash: str, outs: list[Path]) -> None:
-        for p in outs:  # temporaries of a killed earlier run of this stage (never read by anyone)
-            for part in p.parent.glob(f".{p.name}.*.part"):
-                part.unlink(missing_ok=True)
+        for p in outs:  # temporaries of a killed earlier run of this stage
+            remove_stale_temporaries(p)
         with atomic_paths() as batch:
             self._write(result, Writer(batch, self.record(input_hash)))
             written = batch.destinations

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from dask.base import tokenize
 
-from granconv.artifacts import atomic_path, file_hash, set_aside
+from granconv.artifacts import atomic_path, file_hash, remove_stale_temporaries, set_aside
 from granconv.case import case_config
 from granconv.case_toml import case_toml
 from granconv.errors import InputError
@@ -76,12 +76,16 @@ def lock_out_dir(out: Path):
 
 
 def _write_text(path: Path, text: str) -> None:
+    """Write the sweep's own file atomically (the sweep holds OUT's lock: a temporary of a killed
+    earlier sweep beside it is stale and goes)."""
+    remove_stale_temporaries(path)
     with atomic_path(path) as tmp:
         tmp.write_text(text)
 
 
 def _write_case(p: Path, text: str) -> None:
     """Write a case.toml unless it already says exactly this (a different old one is set aside)."""
+    remove_stale_temporaries(p)
     if p.is_file():
         if p.read_text() == text:
             return
@@ -93,6 +97,7 @@ def _set_aside_other_sweep(out: Path, src: str) -> None:
     """OUT/sweep.toml := this sweep's file; another sweep's file and its state file are set aside
     (tagged with the old file's hash), never replaced, so its record stays readable."""
     old = out / "sweep.toml"
+    remove_stale_temporaries(old)
     if old.is_file() and old.read_text() == src:
         return
     if old.exists():

@@ -344,9 +344,10 @@ def run_stage(spec: dict, *upstream: dict) -> dict:
         return {**res, "status": status, "reason": f"granconv: error: {e}"}
     if h is not None and query.up_to_date(h):
         return {**res, "status": "up-to-date"}
-    for o in query.outputs:  # temp files left by a killed writer (never read by anyone)
-        for part in o.parent.glob(f".{o.name}.*.part"):
-            part.unlink(missing_ok=True)
+    from granconv.artifacts import remove_stale_temporaries
+
+    for o in query.outputs:  # temp files left by a killed writer
+        remove_stale_temporaries(o)
     meta = cdir / ".sweep"
     meta.mkdir(parents=True, exist_ok=True)
     _write_json_atomic(meta / f"{stage}.started", {"time": time.time(), "host": res["host"], "pid": os.getpid()})

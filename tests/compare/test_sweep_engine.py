@@ -481,3 +481,21 @@ def test_seeds_run_dem_and_cg_per_seed_then_combine_the_fields(tmp_path, cluster
     with h5py.File(case / "fields.h5") as f, h5py.File(case / "seed_3" / "fields.h5") as a, \
             h5py.File(case / "seed_5" / "fields.h5") as b:
         assert np.array_equal(f["value"][()], (a["value"][()] + b["value"][()]) / 2)  # what fit and compare read
+
+
+def test_prepare_removes_the_temporaries_a_killed_sweep_left(tmp_path):
+    """A sweep killed while writing a case.toml or sweep.toml leaves `.NAME.*.part` beside it; the next
+    sweep in that directory (it holds the lock) removes them as it writes the files again."""
+    from compare.sweep.engine import prepare
+    from compare.sweep.file import load_sweep
+
+    sweep = load_sweep(write_sweep(tmp_path / "in"))
+    out = tmp_path / "out"
+    dirs = prepare(sweep, out)
+    stale = [dirs[0] / ".case.toml.abc123.part", out / ".sweep.toml.def456.part"]
+    for p in stale:
+        p.write_text("half a file")
+    (dirs[0] / "case.toml").unlink()           # killed before its rename
+    again = prepare(sweep, out)
+    assert again == dirs and (dirs[0] / "case.toml").is_file()
+    assert not [p for p in stale if p.exists()], "stale temporaries kept"
