@@ -93,6 +93,22 @@ def test_bad_np_rejected(tmp_path):
     assert_one_line_error(proc, "--np", "0")
 
 
+def test_walls_flag_is_checked_and_hashed_only_when_it_changes_the_run(tmp_path):
+    """--walls: primitive walls cannot move (lab frame: one-line error); the default of a frame keeps
+    the frame's hash; box-frame meshes are another run, so another hash."""
+    lab, box = tiny_case(tmp_path, frame="lab"), tiny_case(tmp_path, frame="box")
+
+    def input_hash(case, *extra):
+        p = run_cli("dem", case, "--out", tmp_path / "o", "--input-hash", *extra)
+        assert p.returncode == 0, p.stderr
+        return p.stdout.strip()
+
+    assert_one_line_error(run_cli("dem", lab, "--out", tmp_path / "o", "--walls", "primitive"),
+                          "--walls", "primitive", "lab")
+    assert input_hash(lab, "--walls", "mesh") == input_hash(lab)
+    assert input_hash(box, "--walls", "primitive") == input_hash(box) != input_hash(box, "--walls", "mesh")
+
+
 def test_missing_liggghts_explained(tmp_path):
     proc = run_cli("dem", tiny_case(tmp_path), "--out", tmp_path / "o",
                    env={"GRANCONV_LIGGGHTS": str(tmp_path / "no-such-liggghts")})
