@@ -11,6 +11,7 @@ from importlib import resources
 from pathlib import Path
 from string import Template
 
+from granconv.errors import InputError
 from granconv.units import G_STANDARD
 
 from dem_cases.euler import CELL_SIZE_RELATIVE, EULER_DIR
@@ -77,15 +78,17 @@ def write_meshes(dem_dir: Path, p: RunPlan) -> None:
 
 def wall_style(frame: str, walls: str | None = None) -> str:
     """The walls of a run: meshes in the lab frame (they move), primitive planes in the box frame unless
-    `walls = "mesh"` asks for the lab frame's walls there too (then both frames settle identically).
+    `walls = "mesh"` (`granconv dem --walls`) asks for the lab frame's walls there too (then both frames
+    settle identically). The one place both rules on `--walls` are checked (one-line InputError).
 
-    Primitive planes are ~2.5x cheaper for LIGGGHTS than six meshes, and with `store_force yes` they give
-    every grain-wall contact force too (docs/dem.md, "Contacts"), so contacts no longer need meshes.
+    Six meshes cost LIGGGHTS 1.3-1.6x the primitive planes (docs/dem.md, "Wall contacts from primitive
+    walls"), and with `store_force yes` the planes give every grain-wall contact force too.
     """
     if walls not in (None, *WALL_STYLES):
-        raise ValueError(f"walls = {walls!r}; allowed: {', '.join(WALL_STYLES)}")
+        raise InputError(f"--walls = {walls!r} is invalid; allowed: one of {', '.join(WALL_STYLES)}")
     if frame == "lab" and walls == "primitive":
-        raise ValueError("the lab frame moves its walls: they must be meshes")
+        raise InputError('--walls = "primitive" is invalid for run.frame = "lab": the lab frame moves its '
+                         'walls, so they are meshes; allowed: mesh, or the box frame')
     return "mesh" if frame == "lab" else (walls or "primitive")
 
 

@@ -77,8 +77,6 @@ class DemStage(Stage):
         super().__init__(log=log)
         if isinstance(np, bool) or not isinstance(np, int) or not 1 <= np <= 256:
             raise InputError(f"--np = {np} is invalid; allowed: an integer in [1, 256]")
-        if walls not in (None, *gen.WALL_STYLES):
-            raise InputError(f"--walls = {walls!r} is invalid; allowed: one of {', '.join(gen.WALL_STYLES)}")
         self.case_source, self.out, self.np, self.keep_dumps, self.walls = case, Path(out), np, keep_dumps, walls
 
     @property
@@ -101,12 +99,10 @@ class DemStage(Stage):
         if self.case["run"]["euler_check"] and self.plan.frame != "box":
             raise InputError(f"run.euler_check = true needs run.frame = \"box\" (got {self.plan.frame!r}): "
                              f"LIGGGHTS's euler cells do not move with the lab-frame walls")
-        if self.walls == "primitive" and self.plan.frame == "lab":
-            raise InputError('--walls = "primitive" is invalid for run.frame = "lab": the lab frame moves its '
-                             'walls, so they are meshes; allowed: mesh, or the box frame')
+        self.wall_style = gen.wall_style(self.plan.frame, self.walls)  # checks --walls
         settings = {"templates": gen.template_bundle()}
-        if self.walls is not None and self.walls != gen.wall_style(self.plan.frame):  # the default keeps its hash
-            settings["walls"] = self.walls
+        if self.wall_style != gen.wall_style(self.plan.frame):  # the frame's own walls keep its hash
+            settings["walls"] = self.wall_style
         return Inputs(case=self.case, settings=settings)
 
     def _liggghts_done(self, st: dict) -> bool:
@@ -206,7 +202,7 @@ class DemStage(Stage):
         p, dem = self.plan, self.dem
         start, end = seg
         deck = gen.build_deck(self.case, p, self.input_hash(), resume_from=self._start_segment(start), end_step=end,
-                              walls=self.walls)
+                              walls=self.wall_style)
         (dem / gen.INPUT).write_text(deck.text)
         (dem / gen.RESTART_NEXT).unlink(missing_ok=True)
         rs = run_liggghts(dem, gen.INPUT, gen.LOG, gen.SCREEN, p, self.case["derived"]["total_mass_kg"],
@@ -238,7 +234,7 @@ class DemStage(Stage):
             "gamma": p.gamma, "plate_amplitude_m": p.amplitude, "plate_amplitude": p.amplitude / units.length_m,
             "vibration_start_step": p.pre_steps, "dem_wall_time_s": float(stats.get("wall_s") or 0.0),
             "mpi_ranks": int(stats.get("np") or self.np), "plan_json": canonical_json(p.to_attrs()),
-            "walls": gen.wall_style(p.frame, self.walls),
+            "walls": self.wall_style,
             "drive": ("box frame: static walls, body force z*(Gamma sin t - 1)" if p.frame == "box" else
                       "lab frame: walls moved by z_p = Gamma sin t; stored positions are z - z_p (box frame)"),
         }
